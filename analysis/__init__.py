@@ -1,0 +1,1 @@
+"""Analysis: pure functions over arrays, dataclasses out; sessions are read through daq.store."""

@@ -1,0 +1,1 @@
+"""Data sources (drivers) behind one small protocol, chosen by name from a registry."""

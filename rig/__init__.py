@@ -1,0 +1,1 @@
+"""The ``rig`` command line: the only package that knows typer and rich."""

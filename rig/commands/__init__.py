@@ -1,0 +1,1 @@
+"""The ``rig`` commands, one module per group, each with ``register(app)``."""

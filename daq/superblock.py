@@ -1,0 +1,148 @@
+"""Byte-level access to the status flags of an HDF5 superblock (what ``h5clear -s`` does).
+
+A file opened for writing -- in SWMR mode above all -- carries "file consistency" flags in its
+superblock (bit 0: open for write, bit 2: open for SWMR write). A writer that dies never clears
+them, and the HDF5 library then refuses a normal open ("file is already open for write").
+``h5clear`` is not shipped with h5py, so this module does its one job: clear the flags byte of a
+version 2 or 3 superblock and store the superblock's new checksum.
+
+Layout of a version 2/3 superblock (HDF5 File Format Specification, section II.A):
+
+    offset  size  field
+    0       8     signature  \\x89HDF\\r\\n\\x1a\\n
+    8       1     superblock version (2 or 3)
+    9       1     size of offsets O
+    10      1     size of lengths
+    11      1     file consistency (status) flags
+    12      4*O   base address, superblock extension address, end-of-file address,
+                  root group object header address
+    12+4*O  4     checksum: Jenkins lookup3 ``hashlittle`` over all the bytes before it, initval 0
+
+The superblock sits at offset 0, or at 512, 1024, 2048, ... when the file has a user block.
+Versions 0 and 1 keep no flags that HDF5 >= 1.10 acts on, so there is nothing to clear in them.
+"""
+from __future__ import annotations
+
+import os
+from dataclasses import dataclass
+from pathlib import Path
+
+from rigsim.errors import BadFileError
+
+SIGNATURE = b"\x89HDF\r\n\x1a\n"
+FLAGS_OFFSET = 11
+
+_MASK32 = 0xFFFFFFFF
+
+
+def _rot(x: int, k: int) -> int:
+    return ((x << k) | (x >> (32 - k))) & _MASK32
+
+
+def hashlittle(data: bytes, initval: int = 0) -> int:
+    """Bob Jenkins' lookup3 ``hashlittle`` (2006), the checksum of HDF5 metadata.
+
+    Byte-wise form (the same result as the word-wise one on little-endian machines, and the form
+    HDF5's ``H5_checksum_lookup3`` uses). Reference: http://burtleburtle.net/bob/c/lookup3.c;
+    published vectors: ``hashlittle(b"", 0) == 0xdeadbeef``,
+    ``hashlittle(b"Four score and seven years ago", 0) == 0x17770551`` (initval 1: 0xcd628161).
+    """
+    length = len(data)
+    a = b = c = (0xDEADBEEF + length + initval) & _MASK32
+    k = 0
+    while length > 12:
+        a = (a + int.from_bytes(data[k:k + 4], "little")) & _MASK32
+        b = (b + int.from_bytes(data[k + 4:k + 8], "little")) & _MASK32
+        c = (c + int.from_bytes(data[k + 8:k + 12], "little")) & _MASK32
+        # mix(a, b, c)
+        a = (a - c) & _MASK32; a ^= _rot(c, 4); c = (c + b) & _MASK32
+        b = (b - a) & _MASK32; b ^= _rot(a, 6); a = (a + c) & _MASK32
+        c = (c - b) & _MASK32; c ^= _rot(b, 8); b = (b + a) & _MASK32
+        a = (a - c) & _MASK32; a ^= _rot(c, 16); c = (c + b) & _MASK32
+        b = (b - a) & _MASK32; b ^= _rot(a, 19); a = (a + c) & _MASK32
+        c = (c - b) & _MASK32; c ^= _rot(b, 4); b = (b + a) & _MASK32
+        length -= 12
+        k += 12
+    if length == 0:  # lookup3 returns c unmixed for an empty tail
+        return c
+    tail = data[k:k + length] + bytes(12 - length)  # the switch's fall-through adds only real bytes
+    a = (a + int.from_bytes(tail[0:4], "little")) & _MASK32
+    b = (b + int.from_bytes(tail[4:8], "little")) & _MASK32
+    c = (c + int.from_bytes(tail[8:12], "little")) & _MASK32
+    # final(a, b, c)
+    c ^= b; c = (c - _rot(b, 14)) & _MASK32
+    a ^= c; a = (a - _rot(c, 11)) & _MASK32
+    b ^= a; b = (b - _rot(a, 25)) & _MASK32
+    c ^= b; c = (c - _rot(b, 16)) & _MASK32
+    a ^= c; a = (a - _rot(c, 4)) & _MASK32
+    b ^= a; b = (b - _rot(a, 14)) & _MASK32
+    c ^= b; c = (c - _rot(b, 24)) & _MASK32
+    return c
+
+
+@dataclass(frozen=True)
+class Superblock:
+    """Where the superblock is and what its flags say."""
+    offset: int          # byte offset of the signature in the file
+    version: int
+    status_flags: int    # 0 for versions 0/1 (not kept there)
+    size: int            # bytes covered by the checksum, plus the checksum itself (0 for v0/1)
+
+
+def read_superblock(path: str | os.PathLike) -> Superblock:
+    """Locate the superblock of ``path`` and read its version and status flags.
+
+    Raises BadFileError when the file has no HDF5 signature at 0, 512, 1024, ... or when the
+    checksum of a version 2/3 superblock does not match (the file is damaged; do not write).
+    """
+    path = Path(path)
+    size_bytes = path.stat().st_size
+    with path.open("rb") as fh:
+        offset = 0
+        while offset + 8 <= size_bytes:
+            fh.seek(offset)
+            if fh.read(8) == SIGNATURE:
+                break
+            offset = 512 if offset == 0 else offset * 2
+        else:
+            raise BadFileError(f"{path}: no HDF5 superblock signature found; not an HDF5 file")
+        head = fh.read(3)
+        if len(head) < 3:
+            raise BadFileError(f"{path}: truncated HDF5 superblock at byte {offset}")
+        version, size_of_offsets = head[0], head[1]
+        if version < 2:
+            return Superblock(offset, version, 0, 0)
+        body_len = 12 + 4 * size_of_offsets
+        fh.seek(offset)
+        block = fh.read(body_len + 4)
+    if len(block) < body_len + 4:
+        raise BadFileError(f"{path}: truncated HDF5 superblock at byte {offset}")
+    stored = int.from_bytes(block[body_len:body_len + 4], "little")
+    if hashlittle(block[:body_len]) != stored:
+        raise BadFileError(f"{path}: HDF5 superblock checksum mismatch at byte {offset}; "
+                           "the file is damaged")
+    return Superblock(offset, version, block[FLAGS_OFFSET], body_len + 4)
+
+
+def clear_status_flags(path: str | os.PathLike) -> int:
+    """Clear the superblock status flags of ``path`` in place; return the flags it had.
+
+    Returns 0 (and writes nothing) when no flags were set or the superblock is version 0/1.
+    Only call this on a file no process has open for writing.
+    """
+    path = Path(path)
+    sb = read_superblock(path)
+    if sb.version < 2 or sb.status_flags == 0:
+        return 0
+    with path.open("r+b") as fh:
+        fh.seek(sb.offset)
+        block = bytearray(fh.read(sb.size))
+        block[FLAGS_OFFSET] = 0
+        body = bytes(block[:-4])
+        fh.seek(sb.offset + FLAGS_OFFSET)
+        fh.write(b"\x00")
+        fh.seek(sb.offset + sb.size - 4)
+        fh.write(hashlittle(body).to_bytes(4, "little"))
+        fh.flush()
+        os.fsync(fh.fileno())
+    return sb.status_flags

@@ -1,0 +1,295 @@
+"""Round trips of every part of the session-file contract (SCHEMA.md section 1)."""
+from __future__ import annotations
+
+import json
+import math
+import re
+import uuid
+
+import h5py
+import numpy as np
+import pytest
+from hypothesis import HealthCheck, given, settings
+from hypothesis import strategies as st
+
+from daq.store import (CAN_FRAME_DTYPE, COMMIT_DTYPE, EVENT_DTYPE, FLAG_CLIPPED, FLAG_GAP_BEFORE,
+                       FLAG_OVERFLOW, FORMAT, FORMAT_VERSION, SeriesSpec, SessionWriter,
+                       SignalSpec, open_session, repair, validate)
+from rigsim.errors import BadFileError, ConfigError, RigError
+from rigsim.version import SOFTWARE
+
+RIG = {"bearing": {"name": "B7007C", "balls": 18}, "sensors": ["hammer", "probe"]}
+PLAN = {"steps": [{"setpoint_C": 30.0}]}
+FORCE = SignalSpec("force", "hammer_force", "N", 51200.0, location="nose", direction="radial",
+                   sensor="PCB 086C03 #123", sensitivity=0.00225, sensitivity_unit="V/N",
+                   range_min=-2200.0, range_max=2200.0)
+DISP = SignalSpec("disp_nose_x", "displacement", "m", 51200.0, location="nose", direction="x",
+                  sensor="eddy #7", sensitivity=8000.0, sensitivity_unit="V/m",
+                  range_min=-1e-3, range_max=1e-3, dtype="float64")
+TEMP = SeriesSpec("T_front", "bearing_temperature", "degC", location="front_bearing",
+                  sensor="type K", source="TEMP.front")
+SPEED = SeriesSpec("speed", "spindle_speed", "rpm", source="DRIVE.speed")
+
+
+def _frames(n: int) -> np.ndarray:
+    frames = np.zeros(n, CAN_FRAME_DTYPE)
+    frames["t_s"] = np.arange(n) * 0.01
+    frames["arbitration_id"] = 0x18FF0000 + np.arange(n)
+    frames["is_extended"] = 1
+    frames["dlc"] = 8
+    frames["data"][:, :8] = np.arange(8, dtype=np.uint8)
+    return frames
+
+
+@pytest.fixture
+def session_path(tmp_path):
+    """A complete session: two runs, series, events, CAN frames, truth."""
+    path = tmp_path / "session.h5"
+    rng = np.random.default_rng(1)
+    force = rng.normal(size=5000).astype(np.float32)
+    disp = rng.normal(size=3000) * 1e-6
+    with SessionWriter.create(path, rig=RIG, plan=PLAN, series=[TEMP, SPEED],
+                              can_dbc="VERSION \"1\"", t0_ns=1_797_000_000_000_000_000) as w:
+        run = w.begin_run("impact", [FORCE, DISP], t_start_s=10.0,
+                          t_first_s={"force": 10.0, "disp_nose_x": 10.5}, step=0,
+                          setpoint_temperature_C=30.0, speed_rpm=0.0, preload_N=300.0,
+                          label="first impact")
+        assert run.append("force", force[:1000], host_time_ns=123) == 0
+        assert run.append("force", force[1000:2500], flags=FLAG_CLIPPED) == 1000
+        firsts = run.append_many({"force": force[2500:], "disp_nose_x": disp},
+                                 flags={"disp_nose_x": FLAG_GAP_BEFORE | FLAG_OVERFLOW})
+        assert firsts == {"force": 2500, "disp_nose_x": 0}
+        run.append_event(10.2, "hit", channel="force", value=512.5, note="first hit")
+        w.append_series("T_front", [10.0, 10.5], [29.9, 30.1])
+        w.append_series("speed", [10.0], [0.0])
+        w.append_can_frames(_frames(5))
+        run.end(t_end_s=11.0)
+        w.write_truth("run-0001", {"preload_N": 310.0, "natural_frequency_Hz": 812.4})
+        w.append_event(11.5, "setpoint", value=40.0, note="next step")
+        run2 = w.begin_run("vibration", [DISP], t_start_s=12.0, speed_rpm=5000.0)
+        run2.append("disp_nose_x", disp[:100])
+        run2.end(t_end_s=12.1, exit_status="abort", reason="operator stopped")
+    return path, force, disp
+
+
+def test_file_attributes_round_trip(session_path):
+    path, _, _ = session_path
+    with open_session(path) as s:
+        a = s.attrs
+        assert a["format"] == FORMAT and a["format_version"] == FORMAT_VERSION == 1
+        assert re.fullmatch(r"\d{4}-\d\d-\d\dT\d\d:\d\d:\d\d\.\d{3}Z", a["created_utc"])
+        assert a["t0_ns"] == 1_797_000_000_000_000_000
+        assert a["software"] == SOFTWARE
+        assert a["rig"] == RIG and a["plan"] == PLAN
+        assert a["bearing"] == "B7007C"
+        uuid.UUID(a["session_uuid"])
+        assert a["exit_status"] == "success" and "reason" not in a
+        assert s.warnings == ["run-0002 ended with exit_status 'abort': operator stopped"]
+    with h5py.File(path, "r") as f:   # the types on disk, as the contract says
+        assert f.attrs["format_version"].dtype == np.int64
+        assert f.attrs["t0_ns"].dtype == np.int64
+        assert isinstance(f.attrs["rig"], str) and json.loads(f.attrs["rig"]) == RIG
+
+
+def test_runs_and_signals_round_trip(session_path):
+    path, force, disp = session_path
+    with open_session(path) as s:
+        assert s.run_ids == ["run-0001", "run-0002"]
+        run = s.run("run-0001")
+        assert (run.kind, run.t_start_s, run.t_end_s, run.step) == ("impact", 10.0, 11.0, 0)
+        assert (run.setpoint_temperature_C, run.speed_rpm, run.preload_N) == (30.0, 0.0, 300.0)
+        assert run.label == "first impact" and run.exit_status == "success"
+        f = run.signals["force"]
+        assert (f.role, f.unit, f.sample_rate_Hz, f.t_first_s) == ("hammer_force", "N", 51200.0,
+                                                                   10.0)
+        assert (f.location, f.direction, f.sensor) == ("nose", "radial", "PCB 086C03 #123")
+        assert (f.sensitivity, f.sensitivity_unit) == (0.00225, "V/N")
+        assert (f.range_min, f.range_max) == (-2200.0, 2200.0)
+        assert len(f) == 5000
+        np.testing.assert_array_equal(f[:], force)
+        assert f[:].dtype == np.float32
+        np.testing.assert_array_equal(f[4990:6000], force[4990:])   # stops at the end
+        np.testing.assert_array_equal(f[-3:], force[-3:])
+        np.testing.assert_array_equal(f[10:2:-3], force[10:2:-3])
+        np.testing.assert_array_equal(f[::7], force[::7])
+        assert f[7] == force[7] and f[-1] == force[-1]
+        with pytest.raises(IndexError):
+            f[5000]
+        np.testing.assert_allclose(f.times(0, 3), 10.0 + np.arange(3) / 51200.0)
+        assert f.times(4999, 10**9).size == 1
+        pieces = list(f.iter_chunks(1200))
+        assert [p[0] for p in pieces] == [0, 1200, 2400, 3600, 4800]
+        np.testing.assert_array_equal(np.concatenate([p[1] for p in pieces]), force)
+        assert f.flags_in(0, 1000) == 0
+        assert f.flags_in(999, 1001) == FLAG_CLIPPED
+        d = run.signals["disp_nose_x"]
+        assert d[:].dtype == np.float64 and d.t_first_s == 10.5
+        np.testing.assert_array_equal(d[:], disp)
+        assert d.flags_in(0, 1) == FLAG_GAP_BEFORE | FLAG_OVERFLOW
+        assert [sig.name for sig in run.signals_by_role("displacement")] == ["disp_nose_x"]
+        assert run.signals_by_role("acceleration") == []
+        run2 = s.runs[1]
+        assert run2.kind == "vibration" and run2.speed_rpm == 5000.0 and run2.step == -1
+        assert math.isnan(run2.setpoint_temperature_C) and math.isnan(run2.preload_N)
+        assert run2.exit_status == "abort" and run2.reason == "operator stopped"
+        with pytest.raises(ConfigError):
+            s.run("run-0009")
+
+
+def test_commit_log_round_trip(session_path):
+    path, _, _ = session_path
+    with open_session(path) as s:
+        rows = s.run("run-0001").commits()
+    assert rows.dtype == COMMIT_DTYPE
+    assert [r.decode() for r in rows["signal"]] == ["force", "force", "force", "disp_nose_x"]
+    assert rows["first_sample"].tolist() == [0, 1000, 2500, 0]
+    assert rows["n_samples"].tolist() == [1000, 1500, 2500, 3000]
+    assert rows["host_time_ns"][0] == 123
+    assert rows["flags"].tolist() == [0, FLAG_CLIPPED, 0, FLAG_GAP_BEFORE | FLAG_OVERFLOW]
+    with h5py.File(path, "r") as f:   # the dtype on disk is the contract's
+        assert f["runs/run-0001/commits"].dtype == COMMIT_DTYPE
+        assert f["runs/run-0001/events"].dtype == EVENT_DTYPE
+        assert f["events"].dtype == EVENT_DTYPE
+        assert f["can/frames"].dtype == CAN_FRAME_DTYPE
+        ds = f["runs/run-0001/signals/force"]
+        assert ds.maxshape == (None,) and ds.chunks is not None and ds.compression is None
+
+
+def test_series_events_can_truth_round_trip(session_path):
+    path, _, _ = session_path
+    with open_session(path) as s:
+        assert s.series_names == ["T_front", "speed"]
+        df = s.series("T_front")
+        assert df["t_s"].tolist() == [10.0, 10.5] and df["value"].tolist() == [29.9, 30.1]
+        assert df.attrs["role"] == "bearing_temperature" and df.attrs["unit"] == "degC"
+        assert df.attrs["source"] == "TEMP.front" and df.attrs["location"] == "front_bearing"
+        t, v = s.series_arrays("speed")
+        assert t.tolist() == [10.0] and v.tolist() == [0.0]
+        assert s.series_by_role("spindle_speed") == ["speed"]
+        ev = s.run("run-0001").events()
+        assert ev.to_dict("records") == [{"t_s": 10.2, "kind": "hit", "channel": "force",
+                                          "value": 512.5, "note": "first hit"}]
+        sev = s.events()
+        assert sev["kind"].tolist() == ["setpoint"] and sev["value"].tolist() == [40.0]
+        assert s.run("run-0002").events().empty
+        frames = s.can_frames()
+        np.testing.assert_array_equal(frames, _frames(5))
+        assert s.can_dbc == "VERSION \"1\""
+        assert s.truth("run-0001") == {"preload_N": 310.0, "natural_frequency_Hz": 812.4}
+        assert s.truth("run-0002") is None
+
+
+def test_complete_session_validates(session_path):
+    assert validate(session_path[0]) == []
+    assert repair(session_path[0]) == []      # nothing needed, nothing written
+
+
+def test_long_strings_are_truncated_not_fatal(tmp_path):
+    path = tmp_path / "s.h5"
+    with SessionWriter.create(path, rig={}) as w:
+        run = w.begin_run("soak", [FORCE], t_start_s=0.0)
+        run.append_event(0.1, "marker", channel="c" * 50, note="é" * 100)  # 2 bytes each
+        run.end(t_end_s=1.0)
+    with open_session(path) as s:
+        row = s.run("run-0001").events().iloc[0]
+    assert row["channel"] == "c" * 32
+    assert row["note"] == "é" * 40     # 80 bytes, no character split
+
+
+def test_context_manager_statuses(tmp_path):
+    with pytest.raises(ValueError), SessionWriter.create(tmp_path / "f.h5", rig={}) as w:
+        run = w.begin_run("impact", [FORCE], t_start_s=0.0)
+        run.append("force", np.ones(100))
+        raise ValueError("sensor fell off")
+    with open_session(tmp_path / "f.h5") as s:
+        assert s.attrs["exit_status"] == "fail"
+        assert "sensor fell off" in s.attrs["reason"]
+        assert s.runs[0].exit_status == "fail"
+        assert s.runs[0].t_end_s == pytest.approx(100 / 51200.0)
+    with pytest.raises(KeyboardInterrupt), SessionWriter.create(tmp_path / "a.h5", rig={}):
+        raise KeyboardInterrupt
+    with open_session(tmp_path / "a.h5") as s:
+        assert s.attrs["exit_status"] == "abort"
+
+
+def test_writer_rejects_contract_violations(tmp_path):
+    with SessionWriter.create(tmp_path / "s.h5", rig={}, series=[TEMP]) as w:
+        with pytest.raises(ConfigError, match="role"):
+            w.begin_run("impact", [SignalSpec("x", "force", "N", 1000.0)], t_start_s=0.0)
+        with pytest.raises(ConfigError, match="unit"):
+            w.begin_run("impact", [SignalSpec("x", "hammer_force", "V", 1000.0)], t_start_s=0)
+        with pytest.raises(ConfigError, match="kind"):
+            w.begin_run("sweep", [FORCE], t_start_s=0.0)
+        with pytest.raises(ConfigError, match="non-decreasing"):
+            w.append_series("T_front", [2.0, 1.0], [1.0, 1.0])
+        with pytest.raises(ConfigError, match="event kind"):
+            w.append_event(0.0, "explosion")
+        run = w.begin_run("impact", [FORCE], t_start_s=0.0)
+        with pytest.raises(ConfigError, match="still open"):
+            w.begin_run("impact", [FORCE], t_start_s=0.0)
+        with pytest.raises(ConfigError, match="between runs"):
+            w.write_truth("run-0001", {})
+        with pytest.raises(ConfigError, match="no signal"):
+            run.append("nope", np.ones(3))
+        run.end(t_end_s=0.0)
+        with pytest.raises(RigError, match="has ended"):
+            run.append("force", np.ones(3))
+    with pytest.raises(BadFileError, match="exists already"):
+        SessionWriter.create(tmp_path / "s.h5", rig={})
+
+
+@settings(max_examples=25, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])
+@given(sizes=st.lists(st.integers(min_value=0, max_value=3000), min_size=1, max_size=12),
+       seed=st.integers(0, 2**32 - 1), swmr=st.booleans())
+def test_random_block_sizes_read_back_bit_exact(tmp_path_factory, sizes, seed, swmr):
+    path = tmp_path_factory.mktemp("h") / "s.h5"
+    rng = np.random.default_rng(seed)
+    blocks32 = [rng.standard_normal(n).astype(np.float32) for n in sizes]
+    blocks64 = [rng.standard_normal(n // 2 + 1) for n in sizes]
+    with SessionWriter.create(path, rig={}, swmr=swmr) as w:
+        run = w.begin_run("vibration", [FORCE, DISP], t_start_s=0.0, chunk_samples=1000)
+        for b32, b64 in zip(blocks32, blocks64):
+            run.append_many({"force": b32, "disp_nose_x": b64})
+        run.end(t_end_s=1.0)
+    with open_session(path) as s:
+        run = s.run("run-0001")
+        got32, got64 = run.signals["force"][:], run.signals["disp_nose_x"][:]
+    assert got32.tobytes() == np.concatenate(blocks32).tobytes()
+    assert got64.tobytes() == np.concatenate(blocks64).tobytes()
+    assert validate(path) == []
+
+
+def test_phantom_block_beyond_commit_log(session_path):
+    """A hand-made file: a block of zeros after the last committed one (what a crash leaves)."""
+    path, force, _ = session_path
+    with h5py.File(path, "r+") as f:
+        ds = f["runs/run-0001/signals/force"]
+        ds.resize((6000,))
+        ds[5000:] = 0.0
+    with open_session(path) as s:
+        sig = s.run("run-0001").signals["force"]
+        assert len(sig) == 5000
+        np.testing.assert_array_equal(sig[:], force)
+        assert sig[5000:6000].size == 0
+        assert sig.times(0, None).size == 5000
+        assert sum(len(c) for _, c in sig.iter_chunks(999)) == 5000
+        assert any("1000 samples beyond the commit log" in w for w in s.warnings)
+    problems = validate(path)
+    assert len(problems) == 1 and problems[0].startswith("/runs/run-0001/signals/force: 6000")
+    actions = repair(path)
+    assert any("truncated from 6000 to 5000" in a for a in actions)
+    assert validate(path) == []
+    with h5py.File(path, "r") as f:
+        assert f["runs/run-0001/signals/force"].shape == (5000,)
+        log = json.loads(f.attrs["repair_log"])
+        assert log[0]["actions"] == actions
+
+
+def test_newer_format_version_is_refused(session_path):
+    path = session_path[0]
+    with h5py.File(path, "r+") as f:
+        f.attrs["format_version"] = np.int64(2)
+    with pytest.raises(BadFileError, match="format_version 2 is newer"):
+        open_session(path)
+    with pytest.raises(BadFileError, match="format_version 2"):
+        validate(path)

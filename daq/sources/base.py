@@ -38,6 +38,11 @@ Constructor keywords. :func:`daq.sources.open_source` passes keyword arguments t
 - ``replay``: ``path`` (the session file), ``realtime`` (bool: original timing or as fast as
   possible).
 
+Threads: :meth:`Source.read` is called from the recorder's reader thread, everything else from
+the main thread, so a source guards its state with a lock where the two meet. ``channels()`` and
+``dbc_text`` must be known once the source is constructed (the session file declares every
+series and ``/can/frames`` before recording starts).
+
 Errors: an unreachable device or a missing driver raises :class:`rigsim.errors.DriverError`, a bad
 option :class:`rigsim.errors.ConfigError`, each with one line.
 """
@@ -157,6 +162,11 @@ class RunRequest:
     trigger_level_N: float = math.nan
     pretrigger_s: float = math.nan
     record_signals: bool = True  # False: a soak that only logs the slow channels
+    # soak runs: over after duration_s and, when settle_band_C is set, once the mean bearing
+    # temperature stayed within the band of the setpoint for settle_time_s (see daq.monitor)
+    settle_band_C: float = math.nan
+    settle_time_s: float = 0.0
+    timeout_s: float = math.nan
 
 
 @runtime_checkable

@@ -29,18 +29,11 @@ from pathlib import Path
 
 import numpy as np
 
+from daq.store import CAN_FRAME_DTYPE  # the fields of /can/frames (SCHEMA 1.7)
 from rigsim.errors import BadFileError
 
-#: The fields of ``/can/frames`` (SCHEMA 1.7), one row per frame as received.
-CAN_FRAME_DTYPE = np.dtype([
-    ("t_s", "<f8"),
-    ("arbitration_id", "<u4"),
-    ("is_extended", "u1"),
-    ("is_fd", "u1"),
-    ("is_error", "u1"),
-    ("dlc", "u1"),
-    ("data", "u1", (64,)),
-])
+__all__ = ["CAN_FRAME_DTYPE", "DecodedMessage", "MessageDecoder", "decode_frames", "frame_keys",
+           "load_dbc", "message_key"]
 
 
 def load_dbc(source: str | Path, *, is_text: bool = False):

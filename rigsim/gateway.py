@@ -40,7 +40,8 @@ import time
 from dataclasses import dataclass, field
 from importlib import resources
 from pathlib import Path
-from typing import Any, Callable, Protocol
+from collections.abc import Callable
+from typing import Any, Protocol
 
 import numpy as np
 
@@ -263,7 +264,7 @@ class RigBus:
 
 def socketcand_time(t_s: float) -> str:
     """``SEC.USEC`` as socketcand writes timestamps."""
-    sec, usec = divmod(int(round(t_s * 1e6)), 1_000_000)
+    sec, usec = divmod(round(t_s * 1e6), 1_000_000)
     return f"{sec}.{usec:06d}"
 
 
@@ -362,7 +363,7 @@ class SocketcandServer:
             self._log.close()
             self._log = None
 
-    def __enter__(self) -> "SocketcandServer":
+    def __enter__(self) -> SocketcandServer:
         return self
 
     def __exit__(self, *exc) -> None:

@@ -15,7 +15,7 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from rig.commands.can import run_server  # noqa: E402
+from rig.commands.can import run_server
 
 
 @dataclass(frozen=True)
@@ -47,7 +47,7 @@ class RampRig:
         self.speed_rpm = speed_rpm
 
     def advance(self, duration_s: float) -> dict[str, tuple[np.ndarray, np.ndarray]]:
-        t = self.time_s + np.arange(1, int(round(duration_s * 10)) + 1) / 10
+        t = self.time_s + np.arange(1, round(duration_s * 10) + 1) / 10
         self.time_s = float(t[-1]) if len(t) else self.time_s
         noise = self.rng.normal(0.0, 0.05, (5, len(t)))
         return {"temp_front": (t, 22 + 0.1 * t + noise[0]),

@@ -4,7 +4,6 @@ from __future__ import annotations
 import math
 import signal
 from pathlib import Path
-from typing import Optional
 
 import typer
 
@@ -16,20 +15,20 @@ def register(app: typer.Typer) -> None:
         port: int = typer.Option(29536, "--port", help="TCP port (socketcand's default); 0 picks "
                                  "a free one and prints it."),
         channel: str = typer.Option("vcan0", "--channel", help="The bus name clients open."),
-        rig_path: Optional[Path] = typer.Option(None, "--rig", help="Rig description (TOML); "
+        rig_path: Path | None = typer.Option(None, "--rig", help="Rig description (TOML); "
                                                 "default: the shipped default rig."),
         seed: int = typer.Option(0, "--seed", help="Seed of the rig's random generator."),
-        dbc: Optional[Path] = typer.Option(None, "--dbc", help="CAN database; default: the "
+        dbc: Path | None = typer.Option(None, "--dbc", help="CAN database; default: the "
                                            "rig's rigsim/rigs/rig.dbc."),
         time_scale: float = typer.Option(1.0, "--time-scale", help="Simulated seconds per wall "
                                          "second (frames still go out at the DBC's rate)."),
-        duration: Optional[float] = typer.Option(None, "--duration", help="Stop after this many "
+        duration: float | None = typer.Option(None, "--duration", help="Stop after this many "
                                                  "seconds (default: until Ctrl-C or SIGTERM)."),
-        log: Optional[Path] = typer.Option(None, "--log", help="Write every frame produced, "
+        log: Path | None = typer.Option(None, "--log", help="Write every frame produced, "
                                            "its values and fate, as JSON lines."),
         drop_every: int = typer.Option(0, "--drop-every", help="TEST AID: withhold every N-th "
                                        "frame of each message from the bus."),
-        bus_off_at: Optional[float] = typer.Option(None, "--bus-off-at", help="TEST AID: go "
+        bus_off_at: float | None = typer.Option(None, "--bus-off-at", help="TEST AID: go "
                                                    "bus-off S seconds after the first client "
                                                    "entered raw mode."),
         bus_off_duration: float = typer.Option(0.5, "--bus-off-duration", help="TEST AID: "

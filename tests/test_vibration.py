@@ -1,0 +1,103 @@
+"""Vibration metrics against closed forms: tones of known amplitude, exact moments, Welch."""
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import scipy.signal
+
+from analysis.vibration import (RunningMoments, WelchAccumulator, defect_lines, velocity_rms,
+                                vibration_metrics, vibration_metrics_array, zone)
+from rigsim.errors import AnalysisError
+
+FS = 25_600.0
+
+
+def tones(duration_s: float = 20.0, t_first_s: float = 3.0, seed: int = 0):
+    """Offset + 1x at 5000 rpm + a ball-pass tone + white noise, with known statistics."""
+    rng = np.random.default_rng(seed)
+    t = t_first_s + np.arange(int(duration_s * FS)) / FS
+    f_1x = 5000.0 / 60.0
+    x = (5.0 + 0.3 * np.cos(2 * np.pi * f_1x * t + 0.7) + 0.05 * np.sin(2 * np.pi * 616.7 * t)
+         + 0.1 * rng.standard_normal(t.size))
+    return t, x
+
+
+def test_moments_are_exact_across_chunks_and_a_large_offset():
+    rng = np.random.default_rng(1)
+    x = 1e4 + rng.standard_normal(1_000_003)         # an offset that would ruin sum-of-squares
+    m = RunningMoments()
+    for i in range(0, x.size, 65_536):
+        m.update(x[i:i + 65_536])
+    assert m.rms == pytest.approx(np.std(x), rel=1e-12)
+    assert m.mean == pytest.approx(np.mean(x), rel=1e-14)
+    assert m.peak_to_peak == np.ptp(x)
+
+
+def test_welch_in_chunks_equals_scipy_welch():
+    _, x = tones(5.0)
+    acc = WelchAccumulator(FS, 4096)
+    for i in range(0, x.size, 10_007):                 # chunks not aligned with segments
+        acc.update(x[i:i + 10_007])
+    f, G = acc.psd()
+    f_ref, G_ref = scipy.signal.welch(x, FS, nperseg=4096)
+    assert np.array_equal(f, f_ref)
+    assert np.max(np.abs(G - G_ref)) < 1e-12 * G_ref.max()
+
+
+def test_rms_peak_to_peak_1x_and_velocity_of_known_tones():
+    t, x = tones()
+    chunks = (x[i:i + 100_003] for i in range(0, x.size, 100_003))
+    r = vibration_metrics(chunks, FS, n_samples=x.size, quantity="acceleration", t_first_s=t[0],
+                          speed_rpm=5000.0)
+    assert r.rms == pytest.approx(np.std(x), rel=1e-12)
+    assert r.peak_to_peak == pytest.approx(np.ptp(x), rel=1e-12)
+    assert r.peak_to_peak != pytest.approx(2 * np.sqrt(2) * r.rms, rel=0.05)  # a true p-p
+    assert r.one_x_amplitude == pytest.approx(0.3, rel=0.01)
+    assert r.one_x_phase_deg == pytest.approx(np.degrees(0.7), abs=0.5)
+    # velocity: both tones and the white noise (density 2 sigma^2 / fs) in 10-1000 Hz
+    f = np.arange(10.0, 1000.0, 0.01)
+    noise = 2 * 0.1 ** 2 / FS * np.sum(1 / (2 * np.pi * f) ** 2) * 0.01
+    expected = np.sqrt((0.3 / (2 * np.pi * 5000 / 60)) ** 2 / 2 + (0.05 / (2 * np.pi * 616.7)) ** 2 / 2
+                       + noise)
+    assert r.velocity_rms_m_per_s == pytest.approx(expected, rel=0.01)
+    assert r.velocity_zone is None
+
+
+def test_velocity_band_excludes_what_lies_outside():
+    t = np.arange(int(10 * FS)) / FS
+    a = 2.0 * np.sin(2 * np.pi * 5.0 * t) + 1.0 * np.sin(2 * np.pi * 3000.0 * t)  # both outside
+    inside = 0.5 * np.sin(2 * np.pi * 160.0 * t)
+    r = vibration_metrics_array(a + inside, FS, quantity="acceleration")
+    assert r.velocity_rms_m_per_s == pytest.approx(0.5 / (2 * np.pi * 160) / np.sqrt(2), rel=0.02)
+    f, G = scipy.signal.welch(inside, FS, nperseg=8192)
+    assert velocity_rms(f, G) == pytest.approx(0.5 / (2 * np.pi * 160) / np.sqrt(2), rel=0.01)
+
+
+def test_zones_and_displacement_has_no_velocity():
+    assert [zone(v, (0.71e-3, 1.8e-3, 4.5e-3)) for v in (0.5e-3, 1e-3, 2e-3, 5e-3)] == list("ABCD")
+    with pytest.raises(AnalysisError, match="increase"):
+        zone(1e-3, (2e-3, 1e-3, 3e-3))
+    _, x = tones(2.0)
+    r = vibration_metrics_array(1e-6 * x, FS, quantity="displacement",
+                                zone_boundaries_m_per_s=(1e-3, 2e-3, 3e-3))
+    assert r.velocity_rms_m_per_s is None and r.one_x_amplitude is None
+    r = vibration_metrics_array(x, FS, quantity="acceleration", zone_boundaries_m_per_s=(1e-4, 2e-4, 1e-3))
+    assert r.velocity_zone == "C"
+
+
+def test_short_record_is_a_clear_error():
+    with pytest.raises(AnalysisError, match="nothing to analyse"):
+        vibration_metrics_array(np.ones(1), FS, quantity="displacement")
+
+
+def test_defect_lines_from_the_bearing_model():
+    """B7007C at 5000 rpm, PHYSICS-NOTES.md: FTF 36.27, BPFO 616.7, BPFI 800.0, BSF 305.8 Hz."""
+    pytest.importorskip("rigsim.bearing")
+    lines, why = defect_lines("B7007C", 5000.0)
+    assert why is None, why
+    assert lines["shaft_Hz"] == pytest.approx(83.33, rel=1e-3)
+    assert lines["cage_Hz"] == pytest.approx(36.27, rel=2e-3)
+    assert lines["bpfo_Hz"] == pytest.approx(616.7, rel=2e-3)
+    assert lines["bpfi_Hz"] == pytest.approx(800.0, rel=2e-3)
+    assert lines["bsf_Hz"] == pytest.approx(305.8, rel=3e-3)
+    assert defect_lines("B7007C", 0.0)[0] is None

@@ -38,15 +38,15 @@ import scipy.linalg
 from rigsim.errors import ConfigError, GeometryError
 
 __all__ = [
-    "ShaftSection",
-    "Shaft",
-    "Support",
+    "PAPER_SHAFT",
+    "ModalModel",
+    "Modes",
     "PointMass",
     "Rotor",
-    "Modes",
-    "ModalModel",
+    "Shaft",
+    "ShaftSection",
+    "Support",
     "shear_coefficient",
-    "PAPER_SHAFT",
 ]
 
 # The shaft of PHYSICS-NOTES.md that matches the paper's rig (6.67e6 N/m at the nose).
@@ -192,6 +192,23 @@ class Shaft:
             return cls(sections=tuple(sections), **kwargs)
         except ConfigError as exc:
             raise type(exc)(f"{where}: {exc}".replace(f"{where}: shaft: ", f"{where}: ")) from None
+
+    def to_dict(self) -> dict:
+        """The rig-file table of this shaft (JSON-able; Shaft.from_dict(to_dict()) == self)."""
+        sections = []
+        for s in self.sections:
+            entry = {"length_m": s.length_m, "outer_diameter_m": s.outer_diameter_m}
+            if s.inner_diameter_m:
+                entry["inner_diameter_m"] = s.inner_diameter_m
+            if s.elements is not None:
+                entry["elements"] = int(s.elements)
+            sections.append(entry)
+        per = self.elements_per_section
+        return {"sections": sections, "youngs_modulus_Pa": self.youngs_modulus_Pa,
+                "shear_modulus_Pa": self.shear_modulus_Pa,
+                "density_kg_per_m3": self.density_kg_per_m3,
+                "elements_per_section": list(per) if isinstance(per, tuple) else int(per),
+                "shear_formula": self.shear_formula}
 
     @property
     def length_m(self) -> float:

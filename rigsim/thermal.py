@@ -31,8 +31,15 @@ import scipy.linalg
 
 from rigsim.errors import ConfigError
 
-__all__ = ["ThermalNetwork", "Heater", "PID", "ThermalSystem", "ThermalTrace",
-           "DEFAULT_THERMAL", "AMBIENT"]
+__all__ = [
+    "AMBIENT",
+    "DEFAULT_THERMAL",
+    "PID",
+    "Heater",
+    "ThermalNetwork",
+    "ThermalSystem",
+    "ThermalTrace",
+]
 
 AMBIENT = "ambient"
 

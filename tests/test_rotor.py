@@ -6,8 +6,15 @@ import pytest
 from scipy.optimize import brentq
 
 from rigsim.errors import ConfigError, GeometryError
-from rigsim.rotor import (PAPER_SHAFT, PointMass, Rotor, Shaft, ShaftSection, Support,
-                          shear_coefficient)
+from rigsim.rotor import (
+    PAPER_SHAFT,
+    PointMass,
+    Rotor,
+    Shaft,
+    ShaftSection,
+    Support,
+    shear_coefficient,
+)
 
 E, G, RHO = 211e9, 81.2e9, 7810.0
 NU = E / (2 * G) - 1
@@ -162,6 +169,7 @@ def paper_shaft():
 
 
 def test_paper_shaft_geometry(paper_shaft):
+    assert Shaft.from_dict(paper_shaft.to_dict()) == paper_shaft
     assert paper_shaft.length_m == pytest.approx(0.300)
     assert len(paper_shaft.base_mesh_m()) - 1 == 22
     assert paper_shaft.mass_kg == pytest.approx(2.03, abs=0.01)
@@ -203,7 +211,7 @@ def test_gyroscopic_disc_on_massless_overhung_shaft():
     d_FM = a (2L + 3a) / 6EI, d_MM = (L + 3a) / 3EI. Whirl at +-w (forward > 0) satisfies
     (k11 - m w^2)(k22 - Id w^2 + Ip Omega w) - k12^2 = 0 (e.g. Friswell et al. 2010, ch. 3)."""
     L, a, d = 0.2, 0.1, 0.03
-    A, I = section_props(d)
+    _, I = section_props(d)
     m, Id, Ip = 5.0, 0.02, 0.04
     shaft = Shaft([ShaftSection(L, d), ShaftSection(a, d)], E, G, 1e-2, elements_per_section=2)
     rotor = Rotor(shaft, [Support(0, RIGID), Support(L, RIGID)], [PointMass(L + a, m, Id, Ip)],

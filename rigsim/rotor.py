@@ -7,8 +7,8 @@ coupling of the spinning shaft are built when ``gyroscopic=True`` and a speed is
 Element: the two-node Timoshenko beam with interdependent interpolation (shape functions that
 solve the homogeneous static Timoshenko equations, so the shear strain is constant within an
 element): Friedman & Kosmatka, Computers & Structures 47 (1993) 473-481; the same element as
-Friswell, Penny, Garvey & Lees, "Dynamics of Rotating Machines" (Cambridge 2010), sec. 5.4
-(eq. 5.35-5.44). Consistent mass (translational + rotary inertia), shear deformation through
+Friswell, Penny, Garvey & Lees, "Dynamics of Rotating Machines" (Cambridge 2010), ch. 5, whose
+closed-form matrices (after Przemieniecki 1968) tests/test_rotor.py checks. Consistent mass (translational + rotary inertia), shear deformation through
 Phi = 12 E I / (kappa G A L^2). The element is exact for static point loads, so static
 compliances are mesh-independent; modes converge with the element count.
 
@@ -73,7 +73,7 @@ def shear_coefficient(poisson_ratio: float, diameter_ratio: float = 0.0,
     diameter_ratio = inner / outer diameter (0 for a solid section).
     - "cowper": Cowper, J. Appl. Mech. 33 (1966) 335, Table 1, hollow circle:
       kappa = 6 (1 + nu) (1 + m^2)^2 / ((7 + 6 nu)(1 + m^2)^2 + (20 + 12 nu) m^2), m = d_i/d_o;
-      solid: 6 (1 + nu) / (7 + 6 nu). The form used by Friswell et al. (2010), eq. 5.1.
+      solid: 6 (1 + nu) / (7 + 6 nu). The form quoted by Friswell et al. (2010), ch. 5.
     - "hutchinson": Hutchinson, J. Appl. Mech. 68 (2001) 87, hollow circle (radii a > b):
       kappa = 6 (a^2 + b^2)^2 (1 + nu)^2 / (7a^4 + 34a^2b^2 + 7b^4 + nu (12a^4 + 48a^2b^2 + 12b^4)
       + nu^2 (4a^4 + 16a^2b^2 + 4b^4)); solid: 6 (1 + nu)^2 / (7 + 12 nu + 4 nu^2).

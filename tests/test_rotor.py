@@ -42,6 +42,32 @@ def test_shear_coefficients_published_values():
         shear_coefficient(0.3, formula="nonsense")
 
 
+# --- the element against its published closed-form matrices ---------------------------------
+
+def test_element_matrices_equal_the_published_timoshenko_element():
+    """Friswell et al. (2010) ch. 5 (after Przemieniecki, 1968): K, M_translational, M_rotary
+    in closed form, Phi = 12 EI / (kappa G A L^2); here Phi ~ 2 (a thick element)."""
+    from rigsim.rotor import _element_matrices
+    A, I, kappa, L = 2e-3, 3e-7, 0.886, 0.05
+    K, Mt, Mr = _element_matrices(E, G, RHO, A, I, kappa, L, True)
+    P = 12 * E * I / (kappa * G * A * L * L)
+    Kf = E * I / ((1 + P) * L**3) * np.array([
+        [12, 6 * L, -12, 6 * L], [6 * L, (4 + P) * L**2, -6 * L, (2 - P) * L**2],
+        [-12, -6 * L, 12, -6 * L], [6 * L, (2 - P) * L**2, -6 * L, (4 + P) * L**2]])
+    m1, m2 = 13 / 35 + 7 * P / 10 + P**2 / 3, 11 / 210 + 11 * P / 120 + P**2 / 24
+    m3, m4 = 9 / 70 + 3 * P / 10 + P**2 / 6, 13 / 420 + 3 * P / 40 + P**2 / 24
+    m5, m6 = 1 / 105 + P / 60 + P**2 / 120, 1 / 140 + P / 60 + P**2 / 120
+    Mtf = RHO * A * L / (1 + P) ** 2 * np.array([
+        [m1, m2 * L, m3, -m4 * L], [m2 * L, m5 * L**2, m4 * L, -m6 * L**2],
+        [m3, m4 * L, m1, -m2 * L], [-m4 * L, -m6 * L**2, -m2 * L, m5 * L**2]])
+    m7, m8, m9, m10 = 6 / 5, 1 / 10 - P / 2, 2 / 15 + P / 6 + P**2 / 3, 1 / 30 + P / 6 - P**2 / 6
+    Mrf = RHO * I / (L * (1 + P) ** 2) * np.array([
+        [m7, m8 * L, -m7, m8 * L], [m8 * L, m9 * L**2, -m8 * L, -m10 * L**2],
+        [-m7, -m8 * L, m7, -m8 * L], [m8 * L, -m10 * L**2, -m8 * L, m9 * L**2]])
+    for ours, published in ((K, Kf), (Mt, Mtf), (Mr, Mrf)):
+        np.testing.assert_allclose(ours, published, rtol=1e-12, atol=1e-12 * np.abs(published).max())
+
+
 # --- statics: the statically determinate overhung beam ---------------------------------------
 
 def overhung_compliance(L, a, d, k_front, k_rear, shear=True):
@@ -209,7 +235,7 @@ def test_gyroscopic_disc_on_massless_overhung_shaft():
     """Disc (m, Id, Ip) at the nose of a (nearly) massless Euler-Bernoulli shaft on rigid supports.
     Tip flexibility of the overhung beam (unit load method): d_FF = a^2 (L+a) / 3EI,
     d_FM = a (2L + 3a) / 6EI, d_MM = (L + 3a) / 3EI. Whirl at +-w (forward > 0) satisfies
-    (k11 - m w^2)(k22 - Id w^2 + Ip Omega w) - k12^2 = 0 (e.g. Friswell et al. 2010, ch. 3)."""
+    (k11 - m w^2)(k22 - Id w^2 + Ip Omega w) - k12^2 = 0 (the rigid disc on a flexible shaft, e.g. Friswell et al. 2010, ch. 3)."""
     L, a, d = 0.2, 0.1, 0.03
     _, I = section_props(d)
     m, Id, Ip = 5.0, 0.02, 0.04

@@ -1,0 +1,205 @@
+"""Reliability of the CAN path against real processes on 127.0.0.1.
+
+The server runs in a subprocess (the socketcand gateway of ``rigsim.gateway``), the CAN source
+runs here and talks to it through python-can's own socketcand client. What the server sent is in
+its JSON-lines log: the tests compare the received series, the gap events and the bus errors with
+it. Every wait has a deadline; every process is stopped by the test that started it.
+"""
+from __future__ import annotations
+
+import time
+from collections import defaultdict
+
+import numpy as np
+import pytest
+
+from can_helpers import FIXTURE_SERVER, frames_in_log, read_log, start_server, stop_process
+from daq.sources import open_source
+from rigsim.errors import DriverError
+
+T0_NS = time.time_ns()
+
+
+def _source(port: int, **extra):
+    return open_source("can", interface="socketcand", channel="vcan0",
+                       bus_options={"host": "127.0.0.1", "port": str(port)}, **extra)
+
+
+def _record(source, seconds: float, until=None):
+    """Read for ``seconds`` (or until ``until(collected)`` is true); everything collected."""
+    got = {"series": defaultdict(lambda: ([], [])), "events": [], "frames": []}
+    end = time.monotonic() + seconds
+    while time.monotonic() < end:
+        out = source.read(0.1)
+        for chunk in out.series:
+            got["series"][chunk.channel][0].extend(chunk.t_s)
+            got["series"][chunk.channel][1].extend(chunk.value)
+        got["events"] += out.events
+        if out.can_frames is not None:
+            got["frames"].append(out.can_frames)
+        if until is not None and until(got):
+            break
+    got["frames"] = np.concatenate(got["frames"]) if got["frames"] else None
+    return got
+
+
+def _t_session(stamp: str) -> float:
+    return float(stamp) - T0_NS / 1e9
+
+
+@pytest.fixture
+def faulty_bus(tmp_path):
+    """A server that drops every 5th frame of each message and goes bus-off for 0.5 s 1.5 s
+    after the source connected; the source recorded 3.5 s of it."""
+    log = tmp_path / "server.jsonl"
+    proc, port = start_server("--drop-every", "5", "--bus-off-at", "1.5", "--bus-off-duration",
+                              "0.5", "--duration", "20", log=log, server=FIXTURE_SERVER)
+    try:
+        source = _source(port)
+        source.start(T0_NS)
+        got = _record(source, 3.5)
+        source.stop()
+    finally:
+        stop_process(proc)
+    return got, read_log(log)
+
+
+def test_series_carry_the_values_the_server_sent(faulty_bus):
+    got, log = faulty_bus
+    # the socketcand timestamp and the signal name identify the frame
+    sent = {(round(_t_session(r["t"]), 6), name): r
+            for r in frames_in_log(log, "sent") for name in r["signals"]}
+    ranges = {c.name: (c.range_min, c.range_max) for c in _source(1).channels()}
+    n_checked = 0
+    for name, (t_s, values) in got["series"].items():
+        assert len(t_s) >= 20, name
+        for t, value in zip(t_s, values):
+            frame = sent[round(t, 6), name]
+            assert value == frame["signals"][name]  # bit-exact: same bytes, same decoding
+            # and the rig's own value, within the DBC's resolution (a sensor saturates)
+            expected = min(max(frame["values"][name], ranges[name][0]), ranges[name][1])
+            assert abs(value - expected) <= 0.5 * _resolution(name) + 1e-9
+            n_checked += 1
+    assert n_checked >= 100
+
+
+def _resolution(signal: str) -> float:
+    return {"spindle_speed": 0.01, "heater_power": 0.1}.get(signal, 0.01)
+
+
+def test_dropped_frames_are_counted_exactly(faulty_bus):
+    got, log = faulty_bus
+    received = got["frames"]
+    gaps = defaultdict(float)
+    for event in got["events"]:
+        if event.kind == "gap":
+            gaps[event.channel] += event.value
+    frames = frames_in_log(log)
+    names = {r["name"] for r in frames}
+    assert len(names) == 4
+    for name in names:
+        ids = {r["id"] for r in frames if r["name"] == name}
+        mine = received[np.isin(received["arbitration_id"], list(ids)) & (received["is_error"] == 0)]
+        first, last = mine["t_s"].min(), mine["t_s"].max()
+        withheld = [r for r in frames if r["name"] == name and r["status"] != "sent"
+                    and first < _t_session(r["t"]) < last]
+        assert len(withheld) >= 8  # the drops and the bus-off both happened while recording
+        assert gaps[name] == len(withheld), name
+
+
+def test_bus_off_is_logged_and_recording_goes_on(faulty_bus):
+    got, log = faulty_bus
+    bus_off_t = _t_session(next(r for r in log if r["kind"] == "bus_off")["t"])
+    errors = [e for e in got["events"] if e.kind == "bus_error"]
+    assert [e.note for e in errors] == ["error frame: bus-off", "error frame: controller restarted"]
+    assert errors[0].t_s == pytest.approx(bus_off_t, abs=1e-6)
+    assert errors[0].value == 0x40
+    frames = got["frames"]
+    assert np.count_nonzero(frames["is_error"]) == 2  # kept in /can/frames too
+    after = frames[(frames["is_error"] == 0) & (frames["t_s"] > bus_off_t + 0.6)]
+    assert len(after) >= 12  # three more periods of all four messages at least
+
+
+def test_a_server_restart_is_survived_with_a_gap(tmp_path):
+    log1, log2 = tmp_path / "first.jsonl", tmp_path / "second.jsonl"
+    proc, port = start_server("--duration", "20", log=log1, server=FIXTURE_SERVER)
+    source = _source(port, silence_timeout_s=0.5, reconnect_interval_s=0.1)
+    restarted = None
+    try:
+        source.start(T0_NS)
+        before = _record(source, 1.0)
+        stop_process(proc)
+        restarted, _ = start_server("--duration", "20", "--seed", "1", log=log2, port=port,
+                                    server=FIXTURE_SERVER)
+        after = _record(source, 8.0, until=lambda got: any(
+            e.kind == "gap" for e in got["events"]) and len(got["series"]["heater_power"][0]) > 5)
+    finally:
+        source.stop()
+        stop_process(proc)
+        if restarted is not None:
+            stop_process(restarted)
+    kinds = [e.kind for e in after["events"]]
+    assert "bus_error" in kinds and "marker" in kinds  # silence noticed, bus reopened
+    assert kinds.index("bus_error") < kinds.index("marker") < kinds.index("gap")
+    last_before = max(before["series"]["heater_power"][0])
+    first_after = min(after["series"]["heater_power"][0])
+    outage_frames = round((first_after - last_before) / 0.1) - 1
+    gaps = [e for e in after["events"] if e.kind == "gap"]
+    assert {e.channel for e in gaps} == {"RIG_BEARING_TEMP", "RIG_AMBIENT", "RIG_SPINDLE",
+                                         "RIG_HEATER"}
+    for gap in gaps:  # the new server's counters start again: the time gap counts
+        assert abs(gap.value - outage_frames) <= 1, (gap, outage_frames)
+        assert gap.value >= 5
+    # and the values after the restart are the second server's
+    sent = {round(_t_session(r["t"]), 6): r["signals"]["bearing_temp_front"]
+            for r in frames_in_log(read_log(log2), "sent") if r["name"] == "RIG_BEARING_TEMP"}
+    t_s, values = after["series"]["bearing_temp_front"]
+    assert len(t_s) > 5 and all(v == sent[round(t, 6)] for t, v in zip(t_s, values))
+
+
+def test_setpoint_frames_reach_the_rig(tmp_path):
+    log = tmp_path / "server.jsonl"
+    proc, port = start_server("--duration", "20", log=log, server=FIXTURE_SERVER)
+    try:
+        source = _source(port)
+        source.start(T0_NS)
+        assert source.send_setpoint(temperature_C=42.5, speed_rpm=10000.0)
+        # the fixture rig's heater power follows 10 W/K * (setpoint - 20 C) plus noise
+        got = _record(source, 3.0, until=lambda g: any(
+            v > 200 for v in g["series"]["heater_power"][1]))
+        source.stop()
+    finally:
+        stop_process(proc)
+    commands = [r for r in read_log(log) if r["kind"] == "command"]
+    assert [c["signals"] for c in commands] == [{"heater_setpoint": 42.5},
+                                                {"spindle_speed_command": 10000.0}]
+    assert max(got["series"]["heater_power"][1]) > 200
+
+
+def test_unreachable_server_is_one_clear_line(tmp_path):
+    import socket
+
+    with socket.socket() as s:  # a port nobody listens on: bound, never listening
+        s.bind(("127.0.0.1", 0))
+        port = s.getsockname()[1]
+        source = _source(port)
+        started = time.monotonic()
+        with pytest.raises(DriverError) as error:
+            source.start(T0_NS)
+    assert str(error.value) == f"cannot reach socketcand at 127.0.0.1:{port}: connection refused"
+    assert time.monotonic() - started < 2.0  # not python-can's 10 s of retries
+
+
+def test_a_busy_port_is_one_clear_line():
+    import socket
+
+    from rigsim.gateway import RigBus, SocketcandServer
+    from can_fixture_server import RampRig
+
+    with socket.socket() as other:  # somebody else listens there
+        other.bind(("127.0.0.1", 0))
+        other.listen(1)
+        busy = other.getsockname()[1]
+        with pytest.raises(DriverError) as error:
+            SocketcandServer(RigBus(RampRig()), port=busy)
+    assert str(error.value) == f"cannot serve socketcand on 127.0.0.1:{busy}: address already in use"

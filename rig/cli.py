@@ -27,6 +27,7 @@ from rigsim.version import SOFTWARE
 # One module per group of commands, each with ``register(app)``. Add yours here.
 _COMMAND_MODULES: tuple[str, ...] = (
     "rig.commands.can",
+    "rig.commands.analyze",
 )
 
 app = typer.Typer(

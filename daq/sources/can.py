@@ -20,8 +20,8 @@ What a read delivers (:class:`daq.sources.base.SourceOutput`):
 Lost frames. The counter of a message runs modulo ``2**bits``; the frames lost between two
 received frames are ``(c1 - c0 - 1) mod 2**bits`` plus as many whole turns of the counter as the
 time between them holds (the message's ``GenMsgCycleTime``). When counter and time disagree beyond
-a couple of frames, the sender restarted (its counter started again) and the time says how many
-frames are missing.
+a couple of frames over a long gap, the sender restarted (its counter started again) and the time
+says how many frames are missing (:func:`frames_lost`).
 
 Silence. A bus that delivers nothing for ``silence_timeout_s`` (default: ten cycles of the
 slowest periodic message, at least 1 s) is taken as a lost link: a ``bus_error`` event, the bus
@@ -105,12 +105,14 @@ def error_classes(arbitration_id: int) -> str:
 def frames_lost(counter_step: int, dt_s: float, cycle_s: float | None, modulus: int) -> tuple[int, str]:
     """Frames lost between two frames of one message, and how it was found.
 
-    ``counter_step`` is ``(c1 - c0 - 1) mod modulus``. With a cycle time, whole turns of the
-    counter hidden in ``dt_s`` are added; if the counter disagrees with the time by more than
-    max(2 frames, 25 %), the sender restarted and the time alone counts.
+    ``counter_step`` is ``(c1 - c0 - 1) mod modulus``, ``dt_s`` the time between the frames.
+    Frames closer than three cycles: the counter alone counts (a step of ``modulus - 1`` is the
+    same frame twice). Farther apart, whole turns of the counter hidden in ``dt_s`` are added;
+    if the counter then still disagrees with the time by more than max(2 frames, 25 %), the
+    sender restarted (its counter started again) and the time alone counts.
     """
-    if cycle_s is None or not math.isfinite(dt_s):
-        return counter_step, ""
+    if cycle_s is None or not math.isfinite(dt_s) or dt_s < 3 * cycle_s:
+        return (0 if counter_step == modulus - 1 else counter_step), ""
     from_time = max(round(dt_s / cycle_s) - 1, 0)
     turns = max(0, round((from_time - counter_step) / modulus))
     from_counter = counter_step + turns * modulus
@@ -455,8 +457,6 @@ class CanSource(BaseSource):
         if time_trusted:  # a whole turn of the counter leaves it looking right
             suspicious |= dt > (tracked.modulus - 0.5) * tracked.cycle_s
         for i in np.flatnonzero(suspicious):
-            if not time_trusted and current_c[i] == previous_c[i]:
-                continue  # the same frame again, not a loss
             lost, how = frames_lost(int(step[i]), float(dt[i]),
                                     tracked.cycle_s if time_trusted else None, tracked.modulus)
             if lost <= 0:

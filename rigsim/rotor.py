@@ -77,7 +77,7 @@ def shear_coefficient(poisson_ratio: float, diameter_ratio: float = 0.0,
     - "hutchinson": Hutchinson, J. Appl. Mech. 68 (2001) 87, hollow circle (radii a > b):
       kappa = 6 (a^2 + b^2)^2 (1 + nu)^2 / (7a^4 + 34a^2b^2 + 7b^4 + nu (12a^4 + 48a^2b^2 + 12b^4)
       + nu^2 (4a^4 + 16a^2b^2 + 4b^4)); solid: 6 (1 + nu)^2 / (7 + 12 nu + 4 nu^2).
-    For steel (nu = 0.3) and a solid section: Cowper 0.886, Hutchinson 0.888.
+    For steel (nu = 0.3) and a solid section: Cowper 0.886, Hutchinson 0.925.
     """
     nu, m = float(poisson_ratio), float(diameter_ratio)
     if not 0.0 <= m < 1.0:

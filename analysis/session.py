@@ -375,9 +375,12 @@ def _stiffness_trend(results: list[RunResult]) -> tuple[StiffnessTrend | None, s
             T.append(r.temperature_C)
             k.append(s.static.stiffness_N_per_m)
     try:
-        return stiffness_trend(T, k), None
+        trend = stiffness_trend(T, k)
     except AnalysisError as exc:
         return None, f"stiffness_trend is null: {exc}"
+    if trend.slope_ci95 is None:
+        return trend, "stiffness_trend slope_ci95 is null: the interval needs at least 3 runs"
+    return trend, None
 
 
 def _vibration_points(results: list[RunResult]) -> list[VibrationPoint]:

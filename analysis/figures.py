@@ -37,12 +37,17 @@ def _figure(height_in: float, rows: int = 1, cols: int = 1, **kwargs):
 
 # ---- impact runs ----------------------------------------------------------------------------
 
-def hits_figure(t_s: np.ndarray, force_N: np.ndarray, hit_t_s: Sequence[float],
+def hits_figure(t_s: np.ndarray | None, force_N: np.ndarray | None, hit_t_s: Sequence[float],
                 hit_peak_N: Sequence[float], verdicts: Sequence[str], title: str) -> Figure:
-    """The hammer force over the run with each hit marked by its verdict ("accepted" or a reason)."""
+    """Each hit's peak force at its time, marked by its verdict ("accepted" or a reason), over the
+    force trace when one is given (else a stem per hit)."""
     figure, axes = _figure(2.8)
     ax = axes[0, 0]
-    ax.plot(t_s, force_N, color="#999999", lw=0.6, label="force")
+    if t_s is not None and force_N is not None:
+        ax.plot(t_s, force_N, color="#999999", lw=0.6, label="force")
+    else:
+        ax.vlines(hit_t_s, 0.0, hit_peak_N, color="#999999", lw=0.8)
+        force_N = np.zeros(1)
     for verdict in dict.fromkeys(verdicts):
         chosen = [i for i, v in enumerate(verdicts) if v == verdict]
         ax.plot(np.asarray(hit_t_s)[chosen], np.asarray(hit_peak_N)[chosen], "o", ms=6, ls="none",
@@ -171,35 +176,35 @@ def vibration_trend_figure(signal: str, unit: str,
     return figure
 
 
-def spectrum_figure(frequencies_Hz: np.ndarray, amplitude: np.ndarray, unit: str,
+def spectrum_figure(curves: Sequence[tuple[str, np.ndarray, np.ndarray]], unit: str,
                     defect_lines_Hz: Mapping[str, float], title: str,
                     f_max_Hz: float | None = None) -> Figure:
-    """An amplitude spectrum with the bearing's defect frequencies marked."""
+    """Amplitude spectra (label, frequencies_Hz, amplitude) with the bearing's defect lines."""
     factor, shown = _display_unit(unit)
-    figure, axes = _figure(3.0)
+    figure, axes = _figure(3.2)
     ax = axes[0, 0]
-    f = np.asarray(frequencies_Hz)
-    a = np.asarray(amplitude) * factor
-    keep = (f > 0) & (f <= (f_max_Hz or f.max()))
-    ax.semilogy(f[keep], np.maximum(a[keep], 1e-30), color="#08519c", lw=0.7)
+    top = f_max_Hz or max(float(np.max(f)) for _, f, _ in curves)
+    for label, f, a in curves:
+        f = np.asarray(f)
+        keep = (f > 0) & (f <= top)
+        ax.semilogy(f[keep], np.maximum(np.asarray(a)[keep] * factor, 1e-30), lw=0.7, label=label)
     for key, value in defect_lines_Hz.items():
-        label, colour = DEFECT_STYLES.get(key, (key, "#777777"))
-        if value is not None and np.isfinite(value) and value <= (f_max_Hz or f.max()):
-            ax.axvline(value, color=colour, lw=1.0, ls="--", label=f"{label} {value:.1f} Hz")
+        name, colour = DEFECT_STYLES.get(key, (key, "#777777"))
+        if value is not None and np.isfinite(value) and value <= top:
+            ax.axvline(value, color=colour, lw=1.0, ls="--", label=f"{name} {value:.1f} Hz")
     ax.set_xlabel("frequency (Hz)")
-    ax.set_ylabel(f"amplitude ({shown})")
+    ax.set_ylabel(f"amplitude spectral density ({shown})")
     ax.set_title(title, fontsize=10)
-    ax.legend(fontsize=7, ncol=3, loc="upper right")
+    ax.legend(fontsize=7, ncol=4, loc="upper right")
     ax.grid(alpha=0.3)
     return figure
 
 
 def _display_unit(unit: str) -> tuple[float, str]:
-    if unit == "m":
-        return 1e6, "µm"
-    if unit == "m/s":
-        return 1e3, "mm/s"
-    return 1.0, unit
+    """(factor, unit shown) for an SI unit, also per root hertz: m -> µm, m/s -> mm/s."""
+    base, _, per = unit.partition("/√")
+    factor, shown = {"m": (1e6, "µm"), "m/s": (1e3, "mm/s")}.get(base, (1.0, base))
+    return factor, f"{shown}/√{per}" if per else shown
 
 
 # ---- the paper beside the session ----------------------------------------------------------
@@ -223,4 +228,31 @@ def paper_comparison_figure(labels: Sequence[str], paper: Sequence[float],
     ax.set_title(title, fontsize=10)
     ax.legend(fontsize=8)
     ax.grid(alpha=0.3, axis="x")
+    return figure
+
+
+# ---- the bearing model (the paper's Fig. 5 panels) ---------------------------------------------
+
+def bearing_model_figure(records: Sequence[Mapping], speeds_rpm: Sequence[float]) -> Figure:
+    """Contact angles, contact loads and stiffness of one bearing against temperature rise, one
+    line per speed (records: SCHEMA.md section 3 rows)."""
+    panels = [("contact_angle_inner_deg", "(a) inner contact angle (deg)", 1.0),
+              ("contact_angle_outer_deg", "(b) outer contact angle (deg)", 1.0),
+              ("contact_load_inner_N", "(c) inner contact load (N)", 1.0),
+              ("contact_load_outer_N", "(d) outer contact load (N)", 1.0),
+              ("axial_stiffness_N_per_m", "(e) axial stiffness (N/µm)", 1e-6),
+              ("radial_stiffness_N_per_m", "(f) radial stiffness (N/µm)", 1e-6)]
+    figure, axes = _figure(6.4, 3, 2, sharex=True)
+    for ax, (key, label, factor) in zip(axes.ravel(), panels):
+        for speed in speeds_rpm:
+            rows = sorted((r for r in records if abs(r["speed_rpm"] - speed) < 0.5),
+                          key=lambda r: r["delta_T_C"])
+            x = [r["delta_T_C"] for r in rows]
+            y = [np.nan if r.get(key) is None else r[key] * factor for r in rows]
+            ax.plot(x, y, "o-", ms=3, label=f"{speed:g} rpm")
+        ax.set_title(label, fontsize=9)
+        ax.grid(alpha=0.3)
+    for ax in axes[-1]:
+        ax.set_xlabel("temperature rise ΔT (K)")
+    axes[0, 0].legend(fontsize=7)
     return figure

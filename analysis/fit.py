@@ -50,7 +50,7 @@ ProgressCallback = Callable[[float, str], None]
 
 Z95 = 1.959963984540054          # normal quantile for a bootstrap 95 % interval
 CORRELATION_LIMIT = 0.995        # |rho| above this: the pair trades off, one is not identifiable
-RELATIVE_WIDTH_LIMIT = 1.0       # 95 % half-width above this fraction of the parameter's scale
+RELATIVE_WIDTH_LIMIT = 1.5       # 95 % half-width above this multiple of the parameter's scale
 SINGULAR_LIMIT = 1e-7            # singular value ratio below this: the Jacobian is rank deficient
 
 
@@ -257,8 +257,8 @@ def fit_explanation(explanation: Explanation, data: StiffnessData, *,
     """
     if data.n == 0:
         raise AnalysisError("no impact run with a static stiffness and a temperature: nothing to fit")
-    start = {p.name: p.nominal for p in explanation.parameters}
-    start.update(initial or {})
+    nominal = {p.name: p.nominal for p in explanation.parameters}
+    start = {**nominal, **(initial or {})}
     free = [p for p in explanation.parameters]
     notes: dict[str, str] = {}
     warnings: list[str] = []
@@ -269,17 +269,19 @@ def fit_explanation(explanation: Explanation, data: StiffnessData, *,
                                    "parameters")
             free = free[:-1]
             continue
-        solution = _least_squares(explanation, data, free, start)
+        held = {name: nominal[name] for name in notes}      # what the data cannot determine
+        solution = _least_squares(explanation, data, free, {**start, **held})
         weak = _unidentifiable(free, solution)
         if weak is None:
             break
         index, reason = weak
         notes[free[index].name] = f"not identifiable from these data ({reason})"
         free = free[:index] + free[index + 1:]
+        start.update({p.name: solution.values[p.name] for p in free})   # warm start
     for name, note in notes.items():
-        nominal = start[name]
         unit = next(p.unit for p in explanation.parameters if p.name == name)
-        warnings.append(f"{explanation.name}: {name} {note}; held at {nominal:.4g} {unit}")
+        warnings.append(f"{explanation.name}: {name} {note}; held at its nominal "
+                        f"{nominal[name]:.4g} {unit}")
     return _model_fit(explanation, data, free, start, solution, notes, warnings)
 
 
@@ -329,32 +331,58 @@ def _least_squares(explanation: Explanation, data: StiffnessData, free: Sequence
     return _Solution(values_of(outcome.x), jac, outcome.fun, covariance, singular)
 
 
-def _unidentifiable(free: Sequence[Parameter], solution: _Solution) -> tuple[int, str] | None:
-    """The index of the worst-determined free parameter and why, or None when all are fine."""
+def _identifiability_problem(free: Sequence[Parameter], jacobian_scaled: np.ndarray,
+                             variance: float) -> tuple[int, str] | None:
+    """(index of the worst-determined parameter, why) for the linearised fit, or None if all pass.
+
+    Checks, in order: rank of the scaled Jacobian, pairwise correlation, width of the 95 %
+    interval against the parameter's scale.
+    """
     if not free:
         return None
-    s = solution.singular_values
-    std_scaled = np.sqrt(np.maximum(np.diag(solution.covariance), 0.0)) / np.array(
-        [p.scale for p in free])
-    relative = Z95 * std_scaled
-    worst = int(np.argmax(relative))
-    if s[-1] <= SINGULAR_LIMIT * s[0] or not np.all(np.isfinite(relative)):
-        # no information along some direction: the parameter most involved in it goes (of equals,
-        # the later one: explanations list their parameters most important first)
-        null_direction = np.abs(np.linalg.svd(solution.jacobian_scaled)[2][-1])
-        worst = int(np.nonzero(null_direction >= (1 - 1e-3) * null_direction.max())[0][-1])
+    s = np.linalg.svd(jacobian_scaled, compute_uv=False)
+    if s[-1] <= SINGULAR_LIMIT * s[0]:
+        null_direction = np.abs(np.linalg.svd(jacobian_scaled)[2][-1])
+        worst = int(np.nonzero(null_direction >= 0.3 * null_direction.max())[0][-1])
         return worst, f"the Jacobian is rank deficient, condition {s[0] / max(s[-1], 1e-300):.3g}"
-    correlation = _correlation(solution.covariance)
+    covariance = np.linalg.inv(jacobian_scaled.T @ jacobian_scaled) * (
+        variance if math.isfinite(variance) else 1.0)
+    relative = Z95 * np.sqrt(np.maximum(np.diag(covariance), 0.0))
+    correlation = _correlation(covariance)
     np.fill_diagonal(correlation, 0.0)
     if len(free) > 1 and np.max(np.abs(correlation)) > CORRELATION_LIMIT:
         i, j = np.unravel_index(np.argmax(np.abs(correlation)), correlation.shape)
-        worst = i if relative[i] >= relative[j] else j
-        other = j if worst == i else i
-        return worst, (f"correlation {correlation[i, j]:+.4f} with {free[other].name}")
+        worst = int(max(i, j))
+        return worst, f"correlation {correlation[i, j]:+.4f} with {free[min(i, j)].name}"
+    worst = int(np.argmax(relative))
     if relative[worst] > RELATIVE_WIDTH_LIMIT:
         return worst, (f"95 % half-width {relative[worst] * free[worst].scale:.3g} {free[worst].unit}"
                        f" exceeds its scale {free[worst].scale:.3g}")
     return None
+
+
+def _unidentifiable(free: Sequence[Parameter], solution: _Solution) -> tuple[int, str] | None:
+    """The free parameter to hold fixed, and why, or None when the data determine them all.
+
+    Explanations list their parameters most important first, so the parameter given up is the
+    least important one whose removal leaves a set the data determine (judged on the linearised
+    fit at the current optimum); if no single removal does, the least important one goes.
+    """
+    n = solution.jacobian_scaled.shape[0]
+    dof = n - len(free)
+    variance = float(solution.residual @ solution.residual) / dof if dof > 0 else math.nan
+    problem = _identifiability_problem(free, solution.jacobian_scaled, variance)
+    if problem is None:
+        return None
+    reason = problem[1]
+    for index in reversed(range(len(free))):
+        keep = [i for i in range(len(free)) if i != index]
+        rest = [free[i] for i in keep]
+        if _identifiability_problem(rest, solution.jacobian_scaled[:, keep], variance) is None:
+            return index, (reason if problem[0] == index else
+                           f"the parameters are not determined together: {reason}; this one, "
+                           "the least important, is held")
+    return len(free) - 1, reason
 
 
 def _correlation(covariance: np.ndarray) -> np.ndarray:
@@ -688,3 +716,179 @@ def _vibration_answer(speed: float, name: str, group: Sequence[VibrationPoint],
                f"(between the measured {low:.1f} and {high:.1f} C)")
     return Recommendation(target_percent, "%", what, True, float(crossing), (low, high), basis,
                           message)
+
+
+# ---- the physical prediction ------------------------------------------------------------------
+
+@dataclass(frozen=True)
+class RigModel:
+    """What the prediction of the nose stiffness needs to know about a described rig.
+
+    ``interference_rate_m_per_K`` is the extra axial approach of each bearing's rings per kelvin of
+    bearing temperature above ``reference_temperature_C`` (where the preload is ``preload_N``);
+    ``housing_stiffness_N_per_m`` is in series with each bearing's radial stiffness.
+    ``bearings_per_support`` counts bearings side by side at one support (2 for a duplex pair).
+    """
+
+    geometry: object                       # rigsim.bearing.BearingGeometry
+    shaft: object                          # rigsim.rotor.Shaft
+    bearing_z_m: tuple[float, ...]
+    hammer_z_m: float
+    reference_temperature_C: float
+    preload_N: float
+    preload_mode: str                      # "spring" | "rigid" | "elastic"
+    interference_rate_m_per_K: float
+    housing_stiffness_N_per_m: float
+    spring_rate_N_per_m: float | None = None
+    bearings_per_support: int = 1
+    speed_rpm: float = 0.0                 # impact tests are made at standstill
+    point_masses: tuple = ()
+    name: str = "rig"
+
+    def with_values(self, **values) -> "RigModel":
+        from dataclasses import replace
+
+        return replace(self, **values)
+
+
+def rig_model(description) -> RigModel:
+    """The RigModel of a described rig: a ``rigsim.description.RigDescription``, the parsed rig
+    file as a dict (what a session stores in its ``rig`` attribute), or a path to a rig TOML.
+
+    Parsing and validation are ``rigsim.description``'s: its ConfigError names the key.
+    """
+    from rigsim import description as rig_description
+    from rigsim.bearing import preset
+    from rigsim.rotor import Shaft
+
+    if isinstance(description, dict):
+        description = rig_description.parse(description, "session rig attribute")
+    elif not isinstance(description, rig_description.RigDescription):
+        description = rig_description.load(description)
+    d = description
+    return RigModel(
+        geometry=preset(d.bearing), shaft=Shaft.from_dict(d.shaft, "shaft"),
+        bearing_z_m=(d.supports.rear_z_m, d.supports.front_z_m), hammer_z_m=d.hammer_z_m,
+        reference_temperature_C=d.preload.reference_temperature_C,
+        preload_N=d.preload.assembly_preload_N, preload_mode=d.preload.mode,
+        interference_rate_m_per_K=d.preload.thermal_interference_m_per_K,
+        housing_stiffness_N_per_m=d.supports.housing_stiffness_N_per_m,
+        spring_rate_N_per_m=d.preload.spring_rate_N_per_m, name=d.name)
+
+
+def bearing_states(model: RigModel, temperature_C, **values):
+    """rigsim.bearing's state of one bearing at each bearing temperature (values override the
+    model's ``preload_N``, ``preload_mode``, ``interference_rate_m_per_K``)."""
+    from rigsim.bearing import solve
+
+    m = model.with_values(**values) if values else model
+    delta_T = np.atleast_1d(np.asarray(temperature_C, dtype=float)) - m.reference_temperature_C
+    kwargs = {}
+    if m.preload_mode == "elastic":
+        kwargs["spring_rate_N_per_m"] = m.spring_rate_N_per_m
+    import warnings as _warnings
+
+    with _warnings.catch_warnings():    # unconverged points come back as NaN and are handled
+        _warnings.simplefilter("ignore", RuntimeWarning)
+        return solve(m.geometry, speed_rpm=m.speed_rpm, delta_T_C=delta_T, preload_N=m.preload_N,
+                     mode=m.preload_mode, axial_offset_m=m.interference_rate_m_per_K * delta_T,
+                     **kwargs)
+
+
+def system_stiffness(model: RigModel, temperature_C, **values) -> np.ndarray:
+    """Radial static stiffness at the hammer point (N/m) at each bearing temperature.
+
+    The bearing state from ``rigsim.bearing`` (one bearing's radial stiffness, times
+    ``bearings_per_support``) in series with the housing stiffness supports the shaft of
+    ``rigsim.rotor`` at every bearing position; the static driving-point stiffness at
+    ``hammer_z_m`` follows from the finite-element model. NaN where the bearing did not converge.
+    """
+    from rigsim.rotor import Rotor, Support
+
+    m = model.with_values(**values) if values else model
+    state = bearing_states(m, temperature_C)
+    k_bearing = m.bearings_per_support * np.asarray(state.radial_stiffness_N_per_m, dtype=float)
+    rotor = Rotor(m.shaft, [Support(z, 1.0, 0.0, m.housing_stiffness_N_per_m)
+                            for z in m.bearing_z_m], m.point_masses)
+    out = np.full(k_bearing.shape, np.nan)
+    for i, k in enumerate(k_bearing.ravel()):
+        if np.isfinite(k) and k > 0:
+            supports = [Support(z, float(k), 0.0, m.housing_stiffness_N_per_m)
+                        for z in m.bearing_z_m]
+            out.flat[i] = rotor.with_supports(supports).static_stiffness(m.hammer_z_m)
+    return out
+
+
+PAPER_MECHANISM = "ball-growth"
+INTERFERENCE = "interference"
+
+
+def _physical_predictor(model: RigModel, mode: str) -> Predictor:
+    def predict(values: dict[str, float], temperature_C: np.ndarray) -> np.ndarray:
+        k = system_stiffness(model, temperature_C, preload_mode=mode,
+                             preload_N=values["preload_N"],
+                             housing_stiffness_N_per_m=values["housing_stiffness_N_per_m"],
+                             interference_rate_m_per_K=values["interference_rate_m_per_K"])
+        # a bearing state that did not converge gives no prediction: a large, finite misfit keeps
+        # the optimiser away from it rather than stopping it
+        return np.where(np.isfinite(k), k, 0.0)
+    return predict
+
+
+def _housing(model: RigModel) -> tuple[tuple[Parameter, ...], dict[str, float]]:
+    """The housing stiffness as a free parameter, or held when the rig says it is rigid (inf)."""
+    k = model.housing_stiffness_N_per_m
+    if not math.isfinite(k):
+        return (), {"housing_stiffness_N_per_m": k}
+    return (Parameter("housing_stiffness_N_per_m", "N/m", k, k, 1e-3 * k, 1e3 * k,
+                      "housing stiffness"),), {}
+
+
+def _preload(model: RigModel) -> Parameter:
+    return Parameter("preload_N", "N", model.preload_N, max(model.preload_N, 100.0), 1.0, 5000.0,
+                     "nominal preload")
+
+
+def ball_growth_explanation(model: RigModel) -> Explanation:
+    """The paper's mechanism: ball and ring growth at a constant (spring) preload, no interference.
+
+    Free: the housing stiffness (it sets the level); the preload if the data determine it.
+    """
+    housing, fixed = _housing(model)
+    return Explanation(
+        name=PAPER_MECHANISM,
+        description=("the paper's mechanism: thermal growth of balls and rings at a constant "
+                     "spring preload, no interference"),
+        predict=_physical_predictor(model, "spring"),
+        parameters=housing + (_preload(model),),
+        fixed={"interference_rate_m_per_K": 0.0, **fixed})
+
+
+def interference_explanation(model: RigModel) -> Explanation:
+    """Thermal interference: the preload is set by position and grows with the shaft's expansion
+    against the housing (``axial_offset_m = rate * (T - T_ref)``).
+
+    Free, most important first: the interference rate, the housing stiffness, the nominal preload.
+    """
+    mode = model.preload_mode if model.preload_mode in ("rigid", "elastic") else "rigid"
+    rate_scale = max(abs(model.interference_rate_m_per_K), 0.1e-6)
+    housing, fixed = _housing(model)
+    return Explanation(
+        name=INTERFERENCE,
+        description=(f"thermal interference: the preload is held by position ({mode} mode) and "
+                     "grows with the axial expansion of shaft against housing"),
+        predict=_physical_predictor(model, mode),
+        parameters=(Parameter("interference_rate_m_per_K", "m/K", model.interference_rate_m_per_K,
+                              rate_scale, -20 * rate_scale, 20 * rate_scale,
+                              "thermal interference rate"),) + housing + (_preload(model),),
+        fixed=fixed)
+
+
+def fit_stiffness_trend(model: RigModel, data: StiffnessData, *,
+                        progress: ProgressCallback | None = None) -> Comparison:
+    """The paper's mechanism against thermal interference (and the empirical line), fitted to the
+    measured static stiffness of every impact run."""
+    explanations = [interference_explanation(model), ball_growth_explanation(model),
+                    linear_explanation(data, model.reference_temperature_C)]
+    return compare(explanations, data, mechanisms=[INTERFERENCE, PAPER_MECHANISM],
+                   progress=progress)

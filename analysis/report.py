@@ -334,9 +334,9 @@ def _impact_run_section(run: dict, detail: ImpactDetail | None) -> Section:
                                       "result file and no session file was available to "
                                       "recompute them"]))
         return section
-    if detail.force_t_s is not None and detail.force_N is not None:
+    if len(detail.hit_t_s):
         section.blocks.append(ReportFigure(
-            f"{run_id}: hammer force with each hit's verdict (numbers: hit index)",
+            f"{run_id}: each hit's peak force at its time, with its verdict (numbers: hit index)",
             figs.hits_figure(detail.force_t_s, detail.force_N, detail.hit_t_s, detail.hit_peak_N,
                              detail.verdicts, f"{run_id}: hits in time")))
     if detail.frequencies_Hz is not None and detail.receptance_m_per_N is not None:
@@ -522,22 +522,30 @@ def _vibration_sections(inputs: ReportInputs) -> list[Section]:
     sections = [section]
     spectra = Section("Spectra with the bearing's defect lines", "spectra", level=3)
     if inputs.spectra:
-        for s in inputs.spectra:
+        groups: dict[tuple[float, str], list[Spectrum]] = {}
+        for sp in inputs.spectra:
+            groups.setdefault((sp.speed_rpm, sp.signal), []).append(sp)
+        for (speed, signal), group in sorted(groups.items()):
+            group = sorted(group, key=lambda sp: -math.inf if sp.temperature_C is None
+                           else sp.temperature_C)
+            shown = [group[i] for i in sorted({0, len(group) // 2, len(group) - 1})]
+            curves = [(f"{fmt(sp.temperature_C, 3)} °C ({sp.run_id})", sp.frequencies_Hz,
+                       sp.amplitude) for sp in shown]
             spectra.blocks.append(ReportFigure(
-                f"{s.run_id}: amplitude spectrum of {s.signal} at {s.speed_rpm:g} rpm, "
-                f"{fmt(s.temperature_C, 4)} °C; dashed: shaft, cage, ball pass and ball spin "
-                "frequencies of the bearing",
-                figs.spectrum_figure(s.frequencies_Hz, s.amplitude, s.unit, s.defect_lines_Hz,
-                                     f"{s.signal}, {s.speed_rpm:g} rpm, {fmt(s.temperature_C, 4)} °C",
-                                     f_max_Hz=min(float(np.max(s.frequencies_Hz)), 5000.0))))
-        lines = inputs.spectra[0].defect_lines_Hz
+                f"Amplitude spectral density of {signal} at {speed:g} rpm, coldest to warmest run; "
+                "dashed: shaft, cage, ball pass and ball spin frequencies of the bearing",
+                figs.spectrum_figure(curves, shown[0].unit, shown[0].defect_lines_Hz,
+                                     f"{signal} at {speed:g} rpm",
+                                     f_max_Hz=min(float(np.max(shown[0].frequencies_Hz)),
+                                                  4000.0))))
+        keys = list(inputs.spectra[0].defect_lines_Hz)
         rows = []
-        for speed in sorted({s.speed_rpm for s in inputs.spectra}):
-            first = next(s for s in inputs.spectra if s.speed_rpm == speed)
-            rows.append([fmt(speed)] + [fmt(first.defect_lines_Hz.get(k)) for k in lines])
+        for speed in sorted({sp.speed_rpm for sp in inputs.spectra}):
+            first = next(sp for sp in inputs.spectra if sp.speed_rpm == speed)
+            rows.append([fmt(speed)] + [fmt(first.defect_lines_Hz.get(k)) for k in keys])
         spectra.blocks.append(Table("Defect frequencies (Hz, outer ring fixed)",
                                     ["speed (rpm)"] + [figs.DEFECT_STYLES.get(k, (k,))[0]
-                                                       for k in lines], rows))
+                                                       for k in keys], rows))
     else:
         spectra.blocks.append(Notice(["no spectra: the result file does not carry them and no "
                                       "session file was available to compute them"]))
@@ -891,3 +899,233 @@ def _text_table(table: Table, max_cell: int = 28) -> list[str]:
         if j == 0:
             lines.append("  ".join("-" * w for w in widths))
     return lines + [""]
+
+
+# ---- gathering the inputs ------------------------------------------------------------------
+
+def load_result(path: str | Path) -> dict:
+    """A result JSON of SCHEMA.md section 2 (BadFileError when it is not one)."""
+    import json
+
+    path = Path(path)
+    try:
+        result = json.loads(path.read_text(encoding="utf-8"))
+    except FileNotFoundError:
+        raise BadFileError(f"{path}: no such file") from None
+    except (OSError, UnicodeDecodeError, json.JSONDecodeError) as exc:
+        raise BadFileError(f"{path}: not a readable JSON file ({exc})") from None
+    if not isinstance(result, dict) or result.get("format") != "rig-analysis":
+        raise BadFileError(f"{path}: not an analysis result (format is not 'rig-analysis')")
+    if not isinstance(result.get("format_version"), int) or result["format_version"] > 1:
+        raise BadFileError(f"{path}: analysis result format_version "
+                           f"{result.get('format_version')!r} is not supported (1 is)")
+    if not isinstance(result.get("runs"), list):
+        raise BadFileError(f"{path}: the result has no 'runs' list")
+    return result
+
+
+def session_info(path: str | Path) -> SessionInfo:
+    """The session file's attributes through daq.store."""
+    from daq.store import open_session
+
+    with open_session(path) as session:
+        attrs = session.attrs
+        warnings = list(session.warnings)
+
+    def text(key: str) -> str | None:
+        value = attrs.get(key)
+        return None if value is None or value == "" else str(value)
+
+    rig = attrs.get("rig") if isinstance(attrs.get("rig"), dict) else {}
+    plan = attrs.get("plan") if isinstance(attrs.get("plan"), dict) else {}
+    return SessionInfo(str(path), text("bearing"), text("created_utc"), text("software"),
+                       text("session_uuid"), text("exit_status"), text("reason"), rig, plan,
+                       warnings)
+
+
+def details_from_session_result(session_result) -> tuple[dict[str, ImpactDetail], list[Spectrum]]:
+    """The arrays of an ``analysis.session.SessionResult`` the report draws (hits, FRFs, spectra)."""
+    impact: dict[str, ImpactDetail] = {}
+    spectra: list[Spectrum] = []
+    for run in session_result.runs:
+        if run.impact is not None and run.impact.blocks is not None:
+            hits = run.impact.blocks.hits
+            stiffness = run.impact.stiffness
+            frf = stiffness.frf if stiffness is not None else None
+            estimate = frf.estimate(stiffness.estimator) if frf is not None else None
+            impact[run.run_id] = ImpactDetail(
+                run.run_id, np.array([h.t_s for h in hits]),
+                np.array([h.peak_force_N for h in hits]),
+                ["accepted" if h.accepted else (h.reason or "other") for h in hits],
+                frf.frequencies_Hz if frf is not None else None, estimate,
+                frf.coherence if frf is not None else None)
+        for name, signal in (run.vibration or {}).items():
+            m = signal.metrics
+            if m is None or m.psd is None or not len(m.psd):
+                continue
+            spectra.append(Spectrum(run.run_id, name, f"{signal.unit}/√Hz", run.speed_rpm,
+                                    run.temperature_C, np.asarray(m.frequencies_Hz),
+                                    np.sqrt(np.maximum(np.asarray(m.psd), 0.0)),
+                                    dict(run.defect_frequencies_Hz or {})))
+    return impact, spectra
+
+
+def paper_model_values(bearing: str, paper: dict[str, PaperFigure]) -> tuple[dict, list[str]]:
+    """This project's bearing model under the conditions of each of the paper's simulated figures.
+
+    Changes from dT = 0 to ``delta_T_C``: contact angles in degrees, contact loads and stiffness in
+    percent. The paper's "bearing stiffness" is compared with the axial stiffness (its eq. for
+    K_a); the radial change is returned as ``model_stiffness_radial``.
+    """
+    from rigsim.bearing import preset, solve
+
+    values: dict[str, float | None] = {}
+    warnings: list[str] = []
+    conditions = {f.compare: f.conditions for f in paper.values() if f.compare.startswith("model_")}
+    if not conditions:
+        return values, warnings
+    first = next(iter(conditions.values()))
+    speed, preload = first.get("speed_rpm", 0.0), first.get("preload_N", 300.0)
+    delta = first.get("delta_T_C", 40.0)
+    state = solve(preset(bearing), speed_rpm=speed, delta_T_C=np.array([0.0, delta]),
+                  preload_N=preload, mode="spring")
+    if not np.all(state.converged):
+        warnings.append(f"bearing model did not converge at {speed:g} rpm, {preload:g} N: no "
+                        "model values beside the paper's simulation")
+        return values, warnings
+
+    def change(name: str, relative: bool) -> float:
+        a, b = (float(x) for x in np.asarray(getattr(state, name)))
+        return 100.0 * (b / a - 1.0) if relative else b - a
+
+    values["model_contact_angle_inner"] = change("contact_angle_inner_deg", False)
+    values["model_contact_angle_outer"] = change("contact_angle_outer_deg", False)
+    values["model_contact_load_inner"] = change("contact_load_inner_N", True)
+    values["model_contact_load_outer"] = change("contact_load_outer_N", True)
+    values["model_stiffness"] = change("axial_stiffness_N_per_m", True)
+    values["model_stiffness_radial"] = change("radial_stiffness_N_per_m", True)
+    return values, warnings
+
+
+def bearing_model_view(bearing: str, preload_N: float, speeds_rpm: Sequence[float],
+                       preload_mode: str = "spring", delta_T_max_C: float = 40.0) -> BearingModelView:
+    """The bearing model at the session's preload and speeds over 0..delta_T_max (Fig. 5 panels)."""
+    from rigsim.bearing import preset, solve
+
+    speeds = sorted({float(s) for s in speeds_rpm}) or [0.0]
+    delta = np.linspace(0.0, delta_T_max_C, 9)
+    grid_speed, grid_delta = np.meshgrid(speeds, delta, indexing="ij")
+    state = solve(preset(bearing), speed_rpm=grid_speed.ravel(), delta_T_C=grid_delta.ravel(),
+                  preload_N=preload_N, mode=preload_mode)
+    records = state.to_records()
+    warnings = []
+    if not np.all(state.converged):
+        warnings.append(f"bearing model: {int(np.sum(~np.asarray(state.converged)))} operating "
+                        "points did not converge (shown as —)")
+    caption = (f"{bearing}, {preload_mode} preload {preload_N:g} N, speeds "
+               f"{', '.join(f'{s:g}' for s in speeds)} rpm, temperature rise 0 to "
+               f"{delta_T_max_C:g} K (the paper's Fig. 5 panels: contact angles, contact loads, "
+               "stiffness)")
+    figure = figs.bearing_model_figure(records, speeds)
+    shown = [r for r in records if r["delta_T_C"] in (0.0, delta_T_max_C / 2, delta_T_max_C)]
+    return BearingModelView(caption, figure, shown, warnings)
+
+
+def gather(source: str | Path, *, rig: str | Path | None = None,
+           progress: ProgressCallback | None = None) -> ReportInputs:
+    """Everything the report needs from a session file or a result JSON (and a rig file).
+
+    A session is analysed with ``analysis.session.analyze_session``; a result JSON is read, and
+    when the session it names is found beside it, that session is analysed again for the arrays
+    the JSON does not carry (hit times, FRFs, spectra). The rig description comes from ``rig``,
+    else from the session; the fit needs it.
+    """
+    from analysis.fit import StiffnessData, fit_stiffness_trend, rig_model
+    from analysis.session import AnalysisSettings, analyze_session
+
+    source = Path(source)
+    report = progress or (lambda fraction, message: None)
+    warnings: list[str] = []
+    session_path: Path | None = None
+    session_result = None
+    settings = AnalysisSettings()
+    if source.suffix.lower() == ".json":
+        result = load_result(source)
+        named = Path(str(result.get("session", "")))
+        candidate = named if named.is_absolute() else source.parent / named
+        if named.name and candidate.is_file():
+            session_path = candidate
+            band = result.get("runs") and next((r.get("band_Hz") for r in result["runs"]
+                                                 if r.get("band_Hz")), None)
+            estimator = next((r.get("estimator") for r in result["runs"] if r.get("estimator")),
+                             "H1")
+            settings = AnalysisSettings(band_Hz=tuple(band) if band else settings.band_Hz,
+                                        estimator=estimator)
+        else:
+            warnings.append(f"the session {named.name or '(not named)'} is not beside "
+                            f"{source.name}: hit times, FRFs and spectra are not shown")
+    else:
+        session_path = source
+        result = None
+    if session_path is not None:
+        report(0.0, f"analysing {session_path.name}")
+        session_result = analyze_session(
+            session_path, settings, callback=lambda f, m: report(0.6 * f, m))
+        if result is None:
+            result = session_result.to_dict()
+    report(0.6, "reading the session")
+    info = session_info(session_path) if session_path is not None else None
+    impact, spectra = (details_from_session_result(session_result) if session_result is not None
+                       else ({}, []))
+    bearing = (info.bearing if info and info.bearing else result.get("bearing")) or None
+    model, rig_rows = None, []
+    description = rig if rig is not None else (info.rig if info and info.rig else None)
+    if description is not None:
+        try:
+            model = rig_model(description)
+            rig_rows = _rig_rows(model)
+            bearing = bearing or getattr(model.geometry, "name", None)
+        except RigError as exc:
+            warnings.append(f"rig description not usable for the model fit: {exc}")
+    else:
+        warnings.append("no rig description (neither --rig nor a session with one): no model fit")
+    comparison = None
+    data = StiffnessData.from_result(result)
+    if model is not None:
+        if data.n >= 2:
+            report(0.65, "fitting the model")
+            comparison = fit_stiffness_trend(model, data,
+                                             progress=lambda f, m: report(0.65 + 0.25 * f, m))
+        else:
+            warnings.append(f"{data.n} impact run(s) with a stiffness: no model fit (needs 2)")
+    report(0.9, "bearing model")
+    paper = paper_figures()
+    paper_model, view = {}, None
+    if bearing:
+        try:
+            paper_model, more = paper_model_values(bearing, paper)
+            warnings += more
+            speeds = [r.get("speed_rpm") or 0.0 for r in result["runs"]
+                      if r.get("kind") == "vibration"]
+            preload = model.preload_N if model is not None else 300.0
+            view = bearing_model_view(bearing, preload, speeds or [0.0])
+        except RigError as exc:
+            warnings.append(f"bearing model not available for {bearing!r}: {exc}")
+    else:
+        warnings.append("the bearing is not known: no bearing model")
+    report(1.0, "inputs gathered")
+    return ReportInputs(result, info, comparison, impact, spectra, view, paper_model, paper,
+                        [], warnings, rig_rows)
+
+
+def _rig_rows(model) -> list[tuple[str, str]]:
+    return [
+        ("rig", model.name),
+        ("bearing positions (m from the rear end)", ", ".join(f"{z:g}" for z in model.bearing_z_m)),
+        ("hammer position (m)", f"{model.hammer_z_m:g}"),
+        ("shaft length (m), mass (kg)", f"{model.shaft.length_m:g}, {model.shaft.mass_kg:.3g}"),
+        ("preload", f"{model.preload_mode}, {model.preload_N:g} N at "
+                    f"{model.reference_temperature_C:g} °C"),
+        ("thermal interference (m/K, described)", fmt(model.interference_rate_m_per_K)),
+        ("housing stiffness (N/m, described)", fmt(model.housing_stiffness_N_per_m)),
+    ]

@@ -115,6 +115,6 @@ def impact_detail(run: dict, seed: int = 0) -> ImpactDetail:
 def spectrum(run: dict, signal: str, lines: dict[str, float]) -> Spectrum:
     f = np.linspace(0.0, 5000.0, 4001)
     amplitude = 1e-9 * (1 + 10 * np.exp(-((f - lines["shaft_Hz"]) / 2.0) ** 2))
-    unit = run["signals"][signal]["unit"]
+    unit = run["signals"][signal]["unit"] + "/√Hz"
     return Spectrum(run["run_id"], signal, unit, run["speed_rpm"], run["temperature_C"], f,
                     amplitude, dict(lines))

@@ -158,7 +158,12 @@ def _to_values(layout: _SignalLayout, raw: np.ndarray) -> np.ndarray:
         value = raw.astype(np.float64)
     if layout.identity:
         return value
-    return value * layout.scale + layout.offset
+    if value is raw or not value.flags.writeable or value.base is not None:
+        value = value * layout.scale  # a fresh array: the raw words stay untouched
+    else:
+        value *= layout.scale  # in place: same IEEE operations as raw * scale + offset
+    value += layout.offset
+    return value
 
 
 class MessageDecoder:
@@ -179,21 +184,28 @@ class MessageDecoder:
 
     def decode(self, data: np.ndarray) -> tuple[dict[str, np.ndarray], dict[str, np.ndarray]]:
         """``(values, present)``: float64 values per signal, and for multiplexed signals a
-        boolean mask of the frames in which their multiplexer selects them (NaN elsewhere)."""
+        boolean mask of the frames in which their multiplexer selects them (NaN elsewhere).
+
+        ``data``: the frames' bytes, an ``(n, >= length)`` uint8 array.
+        """
         data = np.asarray(data, dtype=np.uint8)
-        n = len(data)
-        raw: dict[str, np.ndarray] = {}
         if self.length <= 8:
-            head = np.zeros((n, 8), dtype=np.uint8)
+            head = np.zeros((len(data), 8), dtype=np.uint8)
             width = min(8, data.shape[1])
             head[:, :width] = data[:, :width]
-            word_le = head.view("<u8").ravel()
-            word_be = head.view(">u8").ravel().astype(np.uint64)
-            for layout in self.layouts:
-                raw[layout.name] = _raw_from_words(layout, word_le, word_be)
-        else:
-            for layout in self.layouts:
-                raw[layout.name] = _raw_from_bytes(layout, data)
+            return self.decode_words(head.view("<u8").ravel())
+        raw = {layout.name: _raw_from_bytes(layout, data) for layout in self.layouts}
+        return self._finish(raw)
+
+    def decode_words(self, word_le: np.ndarray) -> tuple[dict[str, np.ndarray], dict[str, np.ndarray]]:
+        """As :meth:`decode` for a message of at most 8 bytes, from the frames' first 8 bytes
+        read as one little-endian uint64 each (the fast path)."""
+        word_le = np.asarray(word_le, dtype=np.uint64)
+        word_be = word_le.byteswap()
+        raw = {layout.name: _raw_from_words(layout, word_le, word_be) for layout in self.layouts}
+        return self._finish(raw)
+
+    def _finish(self, raw: dict[str, np.ndarray]) -> tuple[dict[str, np.ndarray], dict[str, np.ndarray]]:
         values = {layout.name: _to_values(layout, raw[layout.name]) for layout in self.layouts}
         present: dict[str, np.ndarray] = {}
         for layout in self.layouts:
@@ -230,15 +242,41 @@ class DecodedMessage:
     n_short: int = 0  # frames shorter than the message: not decoded
 
 
-def frame_keys(frames: np.ndarray) -> np.ndarray:
-    """One integer per frame telling messages apart: the identifier with bit 31 set for
-    extended frames (identifiers have 29 bits), and -1 for error frames."""
-    keys = frames["arbitration_id"].astype(np.int64) | (frames["is_extended"].astype(np.int64) << 31)
-    return np.where(frames["is_error"] != 0, -1, keys)
+_NO_MESSAGE = np.uint32(0xFFFF_FFFF)  # the key of error frames: no message has it
 
 
 def message_key(frame_id: int, is_extended: bool) -> int:
+    """The identifier with bit 31 set for extended frames (identifiers have at most 29 bits)."""
     return int(frame_id) | (int(bool(is_extended)) << 31)
+
+
+def _columns(frames: np.ndarray) -> dict[str, np.ndarray]:
+    """The fields the decoder needs, read in one pass over the records.
+
+    A record of ``CAN_FRAME_DTYPE`` starts with t_s, arbitration_id, the four flag bytes and the
+    data: its first 24 bytes hold everything an 8-byte message needs, so they are copied out
+    once instead of walking the 80-byte records for every field.
+    """
+    n = len(frames)
+    if frames.dtype == CAN_FRAME_DTYPE and frames.flags.c_contiguous and n:
+        head = np.ascontiguousarray(frames.view(np.uint8).reshape(n, CAN_FRAME_DTYPE.itemsize)[:, :24])
+        return {"t_s": head[:, 0:8].view("<f8").ravel(), "id": head[:, 8:12].view("<u4").ravel(),
+                "is_extended": head[:, 12], "is_error": head[:, 14], "dlc": head[:, 15],
+                "word": head[:, 16:24].view("<u8").ravel()}
+    data8 = np.zeros((n, 8), dtype=np.uint8)
+    data8[:, :min(8, frames["data"].shape[1])] = frames["data"][:, :8]
+    return {"t_s": frames["t_s"], "id": frames["arbitration_id"].astype("<u4"),
+            "is_extended": frames["is_extended"], "is_error": frames["is_error"],
+            "dlc": frames["dlc"], "word": data8.view("<u8").ravel()}
+
+
+def frame_keys(frames: np.ndarray, columns: dict[str, np.ndarray] | None = None) -> np.ndarray:
+    """One uint32 per frame telling messages apart (:func:`message_key`); error frames get a
+    key no message has."""
+    columns = _columns(frames) if columns is None else columns
+    keys = columns["id"] | (columns["is_extended"].astype(np.uint32) << np.uint32(31))
+    keys[columns["is_error"] != 0] = _NO_MESSAGE
+    return keys
 
 
 def decode_frames(frames: np.ndarray, database, *, messages: list[str] | None = None,
@@ -259,21 +297,25 @@ def decode_frames(frames: np.ndarray, database, *, messages: list[str] | None = 
     """
     wanted = database.messages if messages is None else [database.get_message_by_name(name)
                                                          for name in messages]
-    keys = frame_keys(frames)
+    columns = _columns(frames)
+    keys = frame_keys(frames, columns)
     out: dict[str, DecodedMessage] = {}
     for message in wanted:
-        index = np.flatnonzero(keys == message_key(message.frame_id, message.is_extended_frame))
+        index = np.flatnonzero(keys == np.uint32(message_key(message.frame_id,
+                                                             message.is_extended_frame)))
         if len(index) == 0:
             continue
         decoder = (decoders or {}).get(message.name) or MessageDecoder(message)
-        long_enough = frames["dlc"][index] >= decoder.length
+        long_enough = columns["dlc"][index] >= decoder.length
         n_short = int(len(index) - np.count_nonzero(long_enough))
         if n_short:
             index = index[long_enough]
-        data = frames["data"][index, : max(decoder.length, 1)]
-        values, present = decoder.decode(data)
+        if decoder.length <= 8:
+            values, present = decoder.decode_words(columns["word"][index])
+        else:
+            values, present = decoder.decode(frames["data"][index, :decoder.length])
         out[message.name] = DecodedMessage(
             name=message.name, frame_id=message.frame_id,
             is_extended=bool(message.is_extended_frame), index=index,
-            t_s=frames["t_s"][index], signals=values, present=present, n_short=n_short)
+            t_s=columns["t_s"][index], signals=values, present=present, n_short=n_short)
     return out

@@ -146,6 +146,13 @@ class Shaft:
             raise ConfigError("shaft: sections must be ShaftSection objects")
         object.__setattr__(self, "sections", sections)
         per = self.elements_per_section
+        if isinstance(per, bool) or not isinstance(per, (int, np.integer, list, tuple)) or (
+                not isinstance(per, (int, np.integer))
+                and not all(isinstance(n, (int, np.integer)) and n >= 1 for n in per)):
+            raise ConfigError(f"shaft: elements_per_section = {per!r} must be an integer >= 1 "
+                              "or a list of them, one per section")
+        if isinstance(per, (int, np.integer)) and per < 1:
+            raise ConfigError(f"shaft: elements_per_section = {per} must be >= 1")
         if not isinstance(per, (int, np.integer)):
             per = tuple(int(n) for n in per)
             if len(per) != len(sections):
@@ -468,7 +475,7 @@ class _StateSpace:
     massive: np.ndarray     # indices of the massive DOFs in the full DOF vector
 
 
-@dataclass(init=False)
+@dataclass(init=False, eq=False)
 class Rotor:
     """Shaft + supports + point masses; static stiffness, modes and receptances.
 
@@ -555,20 +562,20 @@ class Rotor:
     # statics -------------------------------------------------------------------------------
     def static_compliance(self, force_z_m: float, response_z_m: float | None = None) -> float:
         """Static displacement at response_z_m per unit radial force at force_z_m (m/N)."""
-        if not self.supports:
-            raise GeometryError("the rotor has no supports: its static compliance is undefined")
+        self._require_static_support("its static compliance")
         i = 2 * self.node_at(force_z_m)
         j = i if response_z_m is None else 2 * self.node_at(response_z_m)
         f = np.zeros(self._K.shape[0])
         f[i] = 1.0
-        try:
-            u = scipy.linalg.solve(self._K, f, assume_a="sym")
-        except (np.linalg.LinAlgError, scipy.linalg.LinAlgError):
-            raise GeometryError("the rotor is not statically supported (singular stiffness); "
-                                "two supports are needed for a free shaft") from None
-        if not np.all(np.isfinite(u)) or abs(u[j]) > 1e3:
-            raise GeometryError("the rotor is not statically supported (singular stiffness)")
+        u = scipy.linalg.solve(self._K, f, assume_a="pos")
         return float(u[j])
+
+    def _require_static_support(self, what: str) -> None:
+        """Springs act on displacements only: two at distinct positions hold a beam."""
+        positions = {round(s.z_m, 9) for s in self.supports}
+        if len(positions) < 2:
+            raise GeometryError(f"the rotor has {'no supports' if not positions else 'one support'}"
+                                f" (two at distinct positions are needed): {what} is undefined")
 
     def static_stiffness(self, z_m: float) -> float:
         """Radial static stiffness at z_m (N/m): 1 / static driving-point compliance."""
@@ -646,6 +653,8 @@ class Rotor:
         each mode stands for a pair of identical x and y modes. With gyroscopic=True at speed the
         pairs split into backward and forward whirl and both are counted in n.
         """
+        if isinstance(n, bool) or not isinstance(n, (int, np.integer)) or n < 1:
+            raise ConfigError(f"modes: n = {n!r} must be an integer >= 1")
         ref = self.shaft.length_m if reference_z_m is None else reference_z_m
         i_ref = 2 * self.node_at(ref)
         n_nodes = len(self.z_m)
@@ -722,6 +731,8 @@ class Rotor:
         return model.receptance(freqs)
 
     def _receptance_direct(self, freqs, i_f, i_r, speed_rpm, chunk: int = 128):
+        if np.any(freqs == 0):
+            self._require_static_support("its receptance at 0 Hz")
         K, C, M = self._matrices(speed_rpm)
         flat = freqs.ravel()
         out = np.empty(flat.shape, dtype=complex)
@@ -731,7 +742,11 @@ class Rotor:
             w = 2 * np.pi * flat[start:start + chunk, None, None]
             D = K + 1j * w * C - w * w * M
             rhs = np.broadcast_to(f, (len(D), len(f)))[..., None]
-            out[start:start + chunk] = np.linalg.solve(D, rhs)[:, i_r, 0]
+            try:
+                out[start:start + chunk] = np.linalg.solve(D, rhs)[:, i_r, 0]
+            except np.linalg.LinAlgError:
+                raise GeometryError("receptance: the dynamic stiffness is singular (an unsupported "
+                                    "rotor at 0 Hz, or an undamped resonance hit exactly)") from None
         return out.reshape(freqs.shape)
 
     def modal_model(self, force_z_m: float, response_z_m: float, n_modes: int | None = None,

@@ -373,6 +373,12 @@ def test_bad_input_raises_one_clear_error(paper_shaft):
         rotor.static_stiffness(0.2951)
     with pytest.raises(GeometryError, match="no supports"):
         Rotor(paper_shaft).static_stiffness(0.3)
+    with pytest.raises(GeometryError, match="receptance at 0 Hz is undefined"):
+        Rotor(paper_shaft, [Support(0.03, 1e8)]).receptance([0.0, 100.0], 0.3, 0.3)
+    with pytest.raises(ConfigError, match="elements_per_section"):
+        Shaft.from_dict({**PAPER_SHAFT, "elements_per_section": "many"})
+    with pytest.raises(ConfigError, match="modes: n"):
+        rotor.modes(0)
 
 
 def test_hollow_section_and_reassembly(paper_shaft):

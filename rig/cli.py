@@ -26,6 +26,7 @@ from rigsim.version import SOFTWARE
 
 # One module per group of commands, each with ``register(app)``. Add yours here.
 _COMMAND_MODULES: tuple[str, ...] = (
+    "rig.commands.model",
     "rig.commands.can",
     "rig.commands.analyze",
 )

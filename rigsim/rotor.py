@@ -470,9 +470,16 @@ class _StateSpace:
     """z' = S z + P f with z = [x_massive, v_massive, x_massless]; eigen-decomposed."""
 
     eigenvalues: np.ndarray
-    right: np.ndarray      # displacement rows (massive DOFs) of the right eigenvectors
+    right: np.ndarray       # displacement rows of the right eigenvectors, one per (full) DOF
     left_input: np.ndarray  # rows of V^-1 times the input map, for every massive DOF
     massive: np.ndarray     # indices of the massive DOFs in the full DOF vector
+
+    def residues(self, i_force: int, i_resp: int) -> np.ndarray:
+        """A_r for a force on DOF i_force (massive) and the response of DOF i_resp."""
+        k = int(np.searchsorted(self.massive, i_force))
+        if k >= len(self.massive) or self.massive[k] != i_force:
+            raise GeometryError("a force must act on a DOF with mass")
+        return self.right[i_resp, :] * self.left_input[:, k]
 
 
 @dataclass(init=False, eq=False)
@@ -521,9 +528,13 @@ class Rotor:
         M[:n_shaft, :n_shaft] = Mt_s + Mr_s if self.timoshenko else Mt_s
         R[:n_shaft, :n_shaft] = 2 * Mr_s  # polar inertia per length = 2 rho I (circular section)
         h = n_shaft
+        # the housing's displacement: (DOF, factor); a condensed series spring moves the
+        # housing by k_b / (k_b + k_h) of the shaft's displacement, a rigid housing not at all
+        self._housing_response: dict[float, tuple[int, float]] = {}
         for s in self.supports:
             i = 2 * self.node_at(s.z_m)
             if s._needs_housing_dof:
+                self._housing_response[round(s.z_m, 9)] = (h, 1.0)
                 _add_link(K, i, h, s.stiffness_N_per_m)
                 _add_link(C, i, h, s.damping_N_s_per_m)
                 K[h, h] += s.housing_stiffness_N_per_m
@@ -533,6 +544,9 @@ class Rotor:
             else:
                 K[i, i] += s.effective_stiffness_N_per_m
                 C[i, i] += s.damping_N_s_per_m
+                ratio = 0.0 if math.isinf(s.housing_stiffness_N_per_m) else (
+                    s.stiffness_N_per_m / (s.stiffness_N_per_m + s.housing_stiffness_N_per_m))
+                self._housing_response[round(s.z_m, 9)] = (i, ratio)
         for p in self.point_masses:
             i = 2 * self.node_at(p.z_m)
             M[i, i] += p.mass_kg
@@ -560,15 +574,20 @@ class Rotor:
         return self.shaft.mass_kg + sum(p.mass_kg for p in self.point_masses)
 
     # statics -------------------------------------------------------------------------------
-    def static_compliance(self, force_z_m: float, response_z_m: float | None = None) -> float:
-        """Static displacement at response_z_m per unit radial force at force_z_m (m/N)."""
+    def static_compliance(self, force_z_m: float, response_z_m: float | None = None, *,
+                          response_at: str = "shaft") -> float:
+        """Static displacement at response_z_m (the shaft, or the housing of the support there)
+        per unit radial force at force_z_m (m/N)."""
+        z_r = force_z_m if response_z_m is None else response_z_m
+        i_r, factor = self._response(z_r, "x", 0.0, response_at)
+        return float(self._static_solution(force_z_m)[i_r] * factor)
+
+    def _static_solution(self, force_z_m: float) -> np.ndarray:
+        """One-plane displacements of all DOFs under a unit static force at force_z_m."""
         self._require_static_support("its static compliance")
-        i = 2 * self.node_at(force_z_m)
-        j = i if response_z_m is None else 2 * self.node_at(response_z_m)
         f = np.zeros(self._K.shape[0])
-        f[i] = 1.0
-        u = scipy.linalg.solve(self._K, f, assume_a="pos")
-        return float(u[j])
+        f[2 * self.node_at(force_z_m)] = 1.0
+        return scipy.linalg.solve(self._K, f, assume_a="pos")
 
     def _require_static_support(self, what: str) -> None:
         """Springs act on displacements only: two at distinct positions hold a beam."""
@@ -607,6 +626,24 @@ class Rotor:
             i += self._K.shape[0]
         return i
 
+    def _response(self, z_m: float, direction: str, speed_rpm: float, at: str
+                  ) -> tuple[int, float]:
+        """(DOF, factor) of a response: the shaft at z_m, or the housing of the support there."""
+        i = self._dof(z_m, direction, speed_rpm)
+        if at == "shaft":
+            return i, 1.0
+        if at != "housing":
+            raise ConfigError(f"response_at {at!r} must be 'shaft' or 'housing'")
+        key = round(float(z_m), 9)
+        if key not in self._housing_response:
+            raise GeometryError(f"no support at z = {z_m} m: no housing to respond there")
+        dof, factor = self._housing_response[key]
+        if dof < self._n_shaft:
+            return i, factor  # condensed series spring or rigid housing: a share of the shaft's
+        if direction == "y" and self._planes(speed_rpm) == 2:
+            dof += self._K.shape[0]
+        return dof, factor
+
     def _cross_plane(self, force_dir, response_dir, speed_rpm) -> bool:
         return self._planes(speed_rpm) == 1 and force_dir != response_dir
 
@@ -635,15 +672,13 @@ class Rotor:
             S[2 * na:, 2 * na:] = -cbb_inv @ Kbb
         lam, V = scipy.linalg.eig(S)
         W = scipy.linalg.solve(V, np.eye(len(lam)))
-        state = _StateSpace(eigenvalues=lam, right=V[:na, :],
+        right = np.empty((na + nb, len(lam)), dtype=complex)
+        right[a] = V[:na]
+        right[b] = V[2 * na:]
+        state = _StateSpace(eigenvalues=lam, right=right,
                             left_input=W[:, na:2 * na] @ minv, massive=a)
         self._state_cache[key] = state
         return state
-
-    def _residues(self, state: _StateSpace, i_force: int, i_resp: int) -> np.ndarray:
-        """A_r for response DOF i_resp and force DOF i_force (full-DOF indices)."""
-        pos = {d: k for k, d in enumerate(state.massive)}
-        return state.right[pos[i_resp], :] * state.left_input[:, pos[i_force]]
 
     # dynamics: results -----------------------------------------------------------------------
     def modes(self, n: int = 6, speed_rpm: float = 0.0, reference_z_m: float | None = None) -> Modes:
@@ -675,17 +710,13 @@ class Rotor:
             osc = np.flatnonzero(lam_all.imag > 1e-9 * np.abs(lam_all))
             order = osc[np.argsort(np.abs(lam_all[osc]))][:n]
             lam = lam_all[order]
-            pos = {d: k for k, d in enumerate(state.massive)}
-            p_ref = pos[i_ref]
-            A = state.right[p_ref, order] * state.left_input[order, p_ref]
+            A = state.residues(i_ref, i_ref)[order]
             masses = 1.0 / (2 * lam.imag * np.abs(A))
-            rows = np.array([pos[d] for d in range(0, 2 * n_nodes, 2)])
+            rows = np.arange(0, 2 * n_nodes, 2)
             disp = state.right[rows][:, order].T
             disp_y = None
             if planes == 2:
-                off = self._K.shape[0]
-                rows_y = np.array([pos[off + d] for d in range(0, 2 * n_nodes, 2)])
-                disp_y = state.right[rows_y][:, order].T
+                disp_y = state.right[rows + self._K.shape[0]][:, order].T
         scale = _shape_scale(disp if disp_y is None else np.concatenate([disp, disp_y], 1))
         disp = disp * scale[:, None]
         if disp_y is not None:
@@ -703,31 +734,33 @@ class Rotor:
     def receptance(self, freqs_Hz, force_z_m: float, response_z_m: float, *,
                    method: str = "direct", n_modes: int | None = None,
                    f_max_Hz: float | None = None, speed_rpm: float = 0.0,
-                   force_direction: str = "x", response_direction: str = "x") -> np.ndarray:
+                   force_direction: str = "x", response_direction: str = "x",
+                   response_at: str = "shaft") -> np.ndarray:
         """Receptance X(response) / F(force) in m/N at freqs_Hz (exp(+j w t) convention).
 
         method="direct": solves (K + j w (C + Omega G) - w^2 M) x = f at every frequency
         (exact, including the massless series housings). method="modal": superposition of the
         state-space modes: all of them (exact) when n_modes and f_max_Hz are None, else the
         retained ones plus the residual static compliance (``modal_model``).
+        response_at="housing": the displacement of the housing of the support at response_z_m.
         """
         freqs = np.asarray(freqs_Hz, dtype=float)
         if self._cross_plane(force_direction, response_direction, speed_rpm):
             return np.zeros(freqs.shape, dtype=complex)
         i_f = self._dof(force_z_m, force_direction, speed_rpm)
-        i_r = self._dof(response_z_m, response_direction, speed_rpm)
+        i_r, factor = self._response(response_z_m, response_direction, speed_rpm, response_at)
         if method == "direct":
-            return self._receptance_direct(freqs, i_f, i_r, speed_rpm)
+            return factor * self._receptance_direct(freqs, i_f, i_r, speed_rpm)
         if method != "modal":
             raise ConfigError(f"receptance: method {method!r} must be 'direct' or 'modal'")
         if n_modes is None and f_max_Hz is None:
             state = self._state_space(speed_rpm)
-            A = self._residues(state, i_f, i_r)
+            A = factor * state.residues(i_f, i_r)
             s = 2j * np.pi * freqs[..., None]
             return (A / (s - state.eigenvalues)).sum(-1)
         model = self.modal_model(force_z_m, response_z_m, n_modes, f_max_Hz, speed_rpm=speed_rpm,
                                  force_direction=force_direction,
-                                 response_direction=response_direction)
+                                 response_direction=response_direction, response_at=response_at)
         return model.receptance(freqs)
 
     def _receptance_direct(self, freqs, i_f, i_r, speed_rpm, chunk: int = 128):
@@ -751,16 +784,19 @@ class Rotor:
 
     def modal_model(self, force_z_m: float, response_z_m: float, n_modes: int | None = None,
                     f_max_Hz: float | None = None, *, speed_rpm: float = 0.0,
-                    force_direction: str = "x", response_direction: str = "x") -> ModalModel:
+                    force_direction: str = "x", response_direction: str = "x",
+                    response_at: str = "shaft") -> ModalModel:
         """Retained damped modes (natural frequency <= f_max_Hz, at most n_modes) between two
         points, with the residual static compliance; see ModalModel."""
-        static = self._static_transfer(force_z_m, response_z_m, force_direction,
-                                       response_direction, speed_rpm)
         if self._cross_plane(force_direction, response_direction, speed_rpm):
             empty = np.zeros(0, dtype=complex)
             return ModalModel(empty, empty, 0.0, 0.0, float(force_z_m), float(response_z_m))
         i_f = self._dof(force_z_m, force_direction, speed_rpm)
-        i_r = self._dof(response_z_m, response_direction, speed_rpm)
+        i_r, factor = self._response(response_z_m, response_direction, speed_rpm, response_at)
+        if force_direction != response_direction:
+            static = 0.0  # the gyroscopic coupling vanishes at zero frequency
+        else:
+            static = self._static_solution(force_z_m)[i_r % self._K.shape[0]] * factor
         state = self._state_space(speed_rpm)
         lam = state.eigenvalues
         osc = np.flatnonzero(lam.imag > 1e-9 * np.abs(lam))
@@ -769,20 +805,13 @@ class Rotor:
             order = order[np.abs(lam[order]) <= 2 * np.pi * f_max_Hz]
         if n_modes is not None:
             order = order[:n_modes]
-        A = self._residues(state, i_f, i_r)[order]
+        A = factor * state.residues(i_f, i_r)[order]
         poles = lam[order]
         retained_static = float(np.sum(-2 * np.real(A / poles)))
         return ModalModel(poles=poles, residues=A,
                           residual_compliance_m_per_N=static - retained_static,
                           static_compliance_m_per_N=static, force_z_m=float(force_z_m),
                           response_z_m=float(response_z_m))
-
-    def _static_transfer(self, force_z_m, response_z_m, force_dir, response_dir, speed_rpm):
-        if force_dir not in ("x", "y") or response_dir not in ("x", "y"):
-            raise ConfigError("direction must be 'x' or 'y'")
-        if force_dir != response_dir:
-            return 0.0  # the gyroscopic terms vanish at zero frequency
-        return self.static_compliance(force_z_m, response_z_m)
 
 
 # --- helpers -----------------------------------------------------------------------------------

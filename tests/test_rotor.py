@@ -331,10 +331,28 @@ def test_series_housing_is_the_complex_series_stiffness():
         bearing, housing = kb + 1j * w * cb, kh + 1j * w * ch - w**2 * housing_mass
         k_star = bearing * housing / (bearing + housing)
         expected = 1 / (2 * k_star - w**2 * m)
+        # the housing moves by the bearing force over its own dynamic stiffness
+        expected_housing = expected * bearing / (bearing + housing)
         for method in ("direct", "modal"):
             h = rotor.receptance(f, 0.1, 0.1, method=method)
             # the shaft's residual mass (~2e-6 of m) shows near resonance, amplified by Q
             np.testing.assert_allclose(h, expected, rtol=2e-4)
+            h_housing = rotor.receptance(f, 0.1, 0.2, method=method, response_at="housing")
+            np.testing.assert_allclose(h_housing, expected_housing, rtol=2e-4)
+    # undamped, massless housing: condensed series spring, the housing takes k_b/(k_b+k_h)
+    rotor = Rotor(shaft, [Support(z, kb, 0.0, kh) for z in (0.0, 0.2)], [PointMass(0.1, m)])
+    f = np.array([0.0, 300.0, 1000.0])
+    w = 2 * np.pi * f
+    k_eff = kb * kh / (kb + kh)
+    expected = 1 / (2 * k_eff - w**2 * m) * kb / (kb + kh)
+    np.testing.assert_allclose(rotor.receptance(f, 0.1, 0.0, response_at="housing"), expected,
+                               rtol=2e-5)
+    assert rotor.static_compliance(0.1, 0.2, response_at="housing") == pytest.approx(
+        expected[0], rel=1e-6)
+    model = rotor.modal_model(0.1, 0.2, n_modes=2, response_at="housing")
+    assert model.static_compliance_m_per_N == pytest.approx(expected[0], rel=1e-6)
+    with pytest.raises(GeometryError, match="no support at z"):
+        rotor.receptance(f, 0.1, 0.1, response_at="housing")
 
 
 def test_gyroscopic_receptance_cross_coupling_and_reciprocity(paper_shaft):

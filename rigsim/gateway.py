@@ -245,20 +245,19 @@ class RigBus:
             message = self.database.get_message_by_frame_id(frame_id)
         except KeyError:
             return None
-        if bool(message.is_extended_frame) != bool(is_extended):
+        roles = {s.name: signal_attribute(s, "RigRole") for s in message.signals}
+        if bool(message.is_extended_frame) != bool(is_extended) or not any(
+                role in COMMAND_ROLES for role in roles.values()):
             return None
         try:
             decoded = message.decode(data, decode_choices=False)
-        except Exception:  # a malformed command frame is ignored, as a real node ignores it
+        except Exception:  # noqa: BLE001 - a malformed command frame is ignored, as a node would
             return None
-        for signal in message.signals:
-            role = signal_attribute(signal, "RigRole")
+        for name, role in roles.items():
             if role == "setpoint_temperature" and hasattr(self.provider, "set_setpoint"):
-                self.provider.set_setpoint(float(decoded[signal.name]))
+                self.provider.set_setpoint(float(decoded[name]))
             elif role == "speed_command" and hasattr(self.provider, "set_speed"):
-                self.provider.set_speed(float(decoded[signal.name]))
-        if not any(signal_attribute(s, "RigRole") in COMMAND_ROLES for s in message.signals):
-            return None
+                self.provider.set_speed(float(decoded[name]))
         return {k: float(v) for k, v in decoded.items()}
 
 

@@ -130,17 +130,31 @@ def test_error_frames_are_bus_errors_and_recording_goes_on(bus_pair):
     assert error_classes(0x44) == "controller problem, bus-off"
 
 
-def test_silence_is_a_bus_error_then_the_bus_is_reopened():
-    source = CanSource(interface="virtual", channel=f"quiet-{time.time_ns()}",
-                       silence_timeout_s=0.2, reconnect_interval_s=0.05)
+def test_silence_is_one_bus_error_then_a_marker_when_frames_come_again():
+    channel = f"quiet-{time.time_ns()}"
+    source = CanSource(interface="virtual", channel=channel, silence_timeout_s=0.2,
+                       reconnect_interval_s=0.05)
+    node = can.Bus(interface="virtual", channel=channel)
     source.start(time.time_ns())
     events = []
-    end = time.monotonic() + 3.0
-    while time.monotonic() < end and "marker" not in [e.kind for e in events]:
+    end = time.monotonic() + 1.2  # silence: the bus is reopened several times meanwhile
+    while time.monotonic() < end:
         events += source.read(0.05).events
+    assert [e.kind for e in events] == ["bus_error"]
+    assert events[0].note == "no frames for 0.2 s; reconnecting"
+    assert source._n_reopened >= 2
+    events, n, counter = [], 0, 0
+    end = time.monotonic() + 2.0  # a frame sent while the bus is being reopened is not seen
+    while n == 0 and time.monotonic() < end:
+        _send_temps(node, [counter])
+        counter += 1
+        out = source.read(0.05)
+        events += out.events
+        n += 0 if out.can_frames is None else len(out.can_frames)
     source.stop()
-    assert [e.kind for e in events] == ["bus_error", "marker"]
-    assert events[0].note.startswith("no frames for 0.2 s")
+    node.shutdown()
+    assert [e.kind for e in events] == ["marker"] and n >= 1
+    assert events[0].note.startswith("frames again after 1.")
 
 
 def test_setpoint_frames(bus_pair):

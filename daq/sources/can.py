@@ -15,7 +15,7 @@ What a read delivers (:class:`daq.sources.base.SourceOutput`):
   role and location of the signal's ``RigRole`` and ``RigLocation`` attributes;
 - ``events``: ``gap`` when a message's rolling counter jumps (value = frames lost), ``bus_error``
   for an error frame, a bus-off or an error state of the bus, and for a silent bus; ``marker`` when
-  the bus was opened again.
+  frames arrive again after an outage.
 
 Lost frames. The counter of a message runs modulo ``2**bits``; the frames lost between two
 received frames are ``(c1 - c0 - 1) mod 2**bits`` plus as many whole turns of the counter as the
@@ -25,7 +25,8 @@ says how many frames are missing (:func:`frames_lost`).
 
 Silence. A bus that delivers nothing for ``silence_timeout_s`` (default: ten cycles of the
 slowest periodic message, at least 1 s) is taken as a lost link: a ``bus_error`` event, the bus
-is shut down and opened again every ``reconnect_interval_s`` until it answers. This matters for
+is shut down and opened again every ``reconnect_interval_s`` until frames come again (then a
+``marker`` says how long it was silent). This matters for
 socketcand, whose python-can client raises nothing when the server goes away; the source polls
 with ``recv(timeout=0)`` and sleeps between polls, so a dead connection costs no CPU.
 
@@ -182,7 +183,8 @@ class CanSource(BaseSource):
         self._bus = None
         self._lock = threading.Lock()  # the bus is swapped by read() and used by send_setpoint()
         self._last_rx = 0.0  # monotonic time of the last frame (or of opening the bus)
-        self._down_since: float | None = None
+        self._outage_from: float | None = None  # monotonic time of the last frame before an outage
+        self._n_reopened = 0
         self._next_attempt = 0.0
         self._bus_offset_s: float | None = None
         self._bus_state_error = False
@@ -312,6 +314,8 @@ class CanSource(BaseSource):
         self._check_bus_state(out)
         if messages:
             self._last_rx = time.monotonic()
+            if self._outage_from is not None:
+                self._end_outage(out)
             self._process(messages, out)
         elif self._bus is not None and time.monotonic() - self._last_rx > self.silence_timeout_s:
             self._lose_link(out, f"no frames for {self.silence_timeout_s:g} s")
@@ -341,19 +345,23 @@ class CanSource(BaseSource):
         return messages
 
     def _lose_link(self, out: SourceOutput, why: str) -> None:
+        """Shut the bus down to open it again; the first loss of an outage is a ``bus_error``
+        (further silent reopenings of the same outage are not, so a dead bus does not flood
+        the events table)."""
         with self._lock:
             bus, self._bus = self._bus, None
         if bus is not None:
             try:
                 bus.shutdown()
-            except Exception:  # a half-dead bus may fail to close; it is gone either way
+            except Exception:  # noqa: BLE001 - a half-dead bus may fail to close; it is gone
                 pass
-        now = time.monotonic()
-        self._down_since = now
-        self._next_attempt = now
-        out.events.append(SourceEvent(t_s=self.now_s(), kind="bus_error",
-                                      channel=str(self._config.get("channel") or "")[:32],
-                                      note=f"{why}; reconnecting"[:_NOTE_CHARS]))
+        self._next_attempt = time.monotonic()
+        if self._outage_from is None:
+            self._outage_from = self._last_rx
+            self._n_reopened = 0
+            out.events.append(SourceEvent(t_s=self.now_s(), kind="bus_error",
+                                          channel=str(self._config.get("channel") or "")[:32],
+                                          note=f"{why}; reconnecting"[:_NOTE_CHARS]))
 
     def _reconnect(self, out: SourceOutput) -> None:
         now = time.monotonic()
@@ -366,14 +374,17 @@ class CanSource(BaseSource):
             return  # still unreachable: try again later
         with self._lock:
             self._bus = bus
-        down_s = now - (self._down_since if self._down_since is not None else now)
-        self._down_since = None
-        self._last_rx = time.monotonic()
+        self._n_reopened += 1
+        self._last_rx = time.monotonic()  # the silence clock starts again with the new bus
         self._bus_offset_s = None  # a reopened device may have restarted its clock
-        out.events.append(SourceEvent(t_s=self.now_s(), kind="marker",
-                                      channel=str(self._config.get("channel") or "")[:32],
-                                      note=f"bus reopened after {down_s:.1f} s ({self.where})"
-                                      [:_NOTE_CHARS]))
+
+    def _end_outage(self, out: SourceOutput) -> None:
+        silent_s = time.monotonic() - self._outage_from
+        out.events.append(SourceEvent(
+            t_s=self.now_s(), kind="marker", channel=str(self._config.get("channel") or "")[:32],
+            note=f"frames again after {silent_s:.1f} s; bus reopened {self._n_reopened}x"
+            [:_NOTE_CHARS]))
+        self._outage_from = None
 
     def _check_bus_state(self, out: SourceOutput) -> None:
         """Interfaces that report the controller state (PCAN, Kvaser, ...): ERROR is bus-off

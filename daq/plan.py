@@ -134,6 +134,24 @@ class Plan:
         return total
 
 
+def plan_from_dict(data: dict, *, source: str = "plan") -> Plan:
+    """The plan of :meth:`Plan.to_dict` (a session's ``plan`` attribute), checked again."""
+    def clean(d: dict, drop: tuple[str, ...] = ()) -> dict:
+        return {k: v for k, v in d.items() if v is not None and k not in drop}
+
+    try:
+        document = clean({"name": data.get("name"), "description": data.get("description"),
+                          "preload_N": data.get("preload_N")})
+        document["steps"] = [
+            {**clean({"setpoint_C": step["setpoint_C"], "label": step.get("label")}),
+             "soak": clean(step["soak"]),
+             "runs": [clean(run) for run in step["runs"]]}
+            for step in data["steps"]]
+    except (KeyError, TypeError) as exc:
+        raise ConfigError(f"{source}: not a plan: missing {exc}") from None
+    return parse_plan(document, source=source)
+
+
 def run_duration_s(run: RunSpec) -> float:
     """How long a run lasts when nothing goes wrong."""
     if isinstance(run, VibrationRun):

@@ -31,6 +31,12 @@ import scipy.fft
 from rigsim.errors import AnalysisError
 
 
+def _dot(a: np.ndarray, b: np.ndarray) -> float:
+    """Inner product in a plain C loop: a threaded BLAS ``dot`` was up to 50x slower on a loaded
+    two-core machine (thread spin-waiting), and a 1-D product gains nothing from threads."""
+    return float(np.einsum("i,i->", a, b))
+
+
 @dataclass
 class RunningMoments:
     """Count, mean, sum of squared deviations, minimum and maximum of a stream (float64)."""
@@ -42,12 +48,14 @@ class RunningMoments:
     maximum: float = -np.inf
 
     def update(self, x: np.ndarray) -> None:
+        """Merge a chunk (any float dtype; accumulated in float64)."""
         if x.size == 0:
             return
-        x = np.asarray(x, dtype=np.float64)
-        n_b = x.size
-        mean_b = float(x.mean())
-        m2_b = float(np.sum((x - mean_b) ** 2))
+        x64 = np.asarray(x, dtype=np.float64)
+        n_b = x64.size
+        mean_b = float(x64.sum()) / n_b
+        d = x64 - mean_b
+        m2_b = float(_dot(d, d))
         n = self.n + n_b
         delta = mean_b - self.mean
         self.mean += delta * n_b / n
@@ -67,27 +75,44 @@ class RunningMoments:
 
 
 class WelchAccumulator:
-    """``scipy.signal.welch`` (Hann, 50 % overlap, constant detrend, density) fed chunk by chunk."""
+    """``scipy.signal.welch`` (Hann, 50 % overlap, constant detrend, density) fed chunk by chunk.
+
+    Speed without a change of result: a float32 record is transformed in single precision (the
+    power is summed in float64), and the per-segment mean is removed in the frequency domain --
+    ``FFT(w (x - m)) = FFT(w x) - m FFT(w)``, where the periodic Hann window's transform has three
+    nonzero bins -- from segment sums built out of half-segment sums (one pass, not two).
+    """
 
     def __init__(self, sample_rate_Hz: float, nperseg: int) -> None:
         self.sample_rate_Hz = float(sample_rate_Hz)
         self.nperseg = int(nperseg)
+        if self.nperseg % 2:
+            raise AnalysisError(f"Welch segment length {nperseg} must be even")
         self.step = self.nperseg // 2
         self.window = _hann(self.nperseg)
+        window_spectrum = np.fft.rfft(self.window)
+        self._mean_bins = np.flatnonzero(np.abs(window_spectrum) > 1e-9 * abs(window_spectrum[0]))
+        self._mean_spectrum = window_spectrum[self._mean_bins]
         self._tail = np.zeros(0)
         self._power = np.zeros(self.nperseg // 2 + 1)
         self.n_segments = 0
 
     def update(self, x: np.ndarray) -> None:
-        data = np.concatenate((self._tail, np.asarray(x, dtype=np.float64)))
+        x = np.asarray(x)
+        dtype = np.float32 if x.dtype == np.float32 else np.float64
+        data = np.concatenate((self._tail.astype(dtype, copy=False), x.astype(dtype, copy=False)))
         if data.size < self.nperseg:
             self._tail = data
             return
         n_seg = (data.size - self.nperseg) // self.step + 1
+        halves = data[:(n_seg + 1) * self.step].reshape(n_seg + 1, self.step).sum(
+            axis=1, dtype=np.float64)
+        seg_mean = (halves[:-1] + halves[1:]) / self.nperseg
         segments = np.lib.stride_tricks.sliding_window_view(data, self.nperseg)[::self.step][:n_seg]
-        segments = segments - segments.mean(axis=1, keepdims=True)
-        spectra = scipy.fft.rfft(segments * self.window, axis=1)
-        self._power += np.sum(spectra.real ** 2 + spectra.imag ** 2, axis=0)
+        windowed = segments * self.window.astype(dtype)
+        spectra = scipy.fft.rfft(windowed, axis=1, overwrite_x=True)
+        spectra[:, self._mean_bins] -= (seg_mean[:, None] * self._mean_spectrum).astype(spectra.dtype)
+        self._power += (spectra.real ** 2 + spectra.imag ** 2).sum(axis=0, dtype=np.float64)
         self.n_segments += n_seg
         self._tail = data[n_seg * self.step:].copy()
 
@@ -98,8 +123,7 @@ class WelchAccumulator:
         scale = 1.0 / (self.sample_rate_Hz * np.sum(self.window ** 2))
         G = self._power / self.n_segments * scale
         G[1:] *= 2.0
-        if self.nperseg % 2 == 0:
-            G[-1] /= 2.0
+        G[-1] /= 2.0   # nperseg is even: the Nyquist bin has no mirror
         return np.fft.rfftfreq(self.nperseg, 1.0 / self.sample_rate_Hz), G
 
 
@@ -109,7 +133,11 @@ def _hann(n: int) -> np.ndarray:
 
 
 class Demodulator:
-    """``sum x[n] exp(-j 2 pi f (t_first + n / fs))`` over a stream, in float64."""
+    """``sum x[n] exp(-j 2 pi f (t_first + n / fs))`` over a stream, in float64.
+
+    The phasor of a chunk is the chunk's start phase (from the sample count, reduced modulo one
+    cycle) times a table of the within-chunk phases built once for the longest chunk seen.
+    """
 
     def __init__(self, frequency_Hz: float, sample_rate_Hz: float, t_first_s: float) -> None:
         self.frequency_Hz = frequency_Hz
@@ -117,13 +145,19 @@ class Demodulator:
         self.t_first_s = t_first_s
         self.total = 0j
         self.n = 0
+        self._cos = self._sin = np.zeros(0)
 
     def update(self, x: np.ndarray) -> None:
-        k = np.arange(self.n, self.n + x.size, dtype=np.float64)
-        # phase in cycles, reduced modulo 1 before the exponential to keep float64 precision
-        cycles = self.frequency_Hz * self.t_first_s + self.frequency_Hz * k / self.sample_rate_Hz
-        cycles -= np.floor(cycles)
-        self.total += complex(np.dot(np.asarray(x, dtype=np.float64), np.exp(-2j * np.pi * cycles)))
+        if self._cos.size < x.size:
+            k = np.arange(x.size, dtype=np.float64)
+            phase = 2 * np.pi * ((self.frequency_Hz * k / self.sample_rate_Hz) % 1.0)
+            self._cos, self._sin = np.cos(phase), -np.sin(phase)
+        f, fs = self.frequency_Hz, self.sample_rate_Hz
+        cycles = (f * self.t_first_s + f * self.n / fs) % 1.0   # float64: 1e-9 cycle over days
+        start = np.exp(-2j * np.pi * cycles)
+        x = np.asarray(x, dtype=np.float64)
+        m = x.size
+        self.total += complex(start * (_dot(x, self._cos[:m]) + 1j * _dot(x, self._sin[:m])))
         self.n += x.size
 
 
@@ -193,11 +227,12 @@ def vibration_metrics(chunks: Iterable[np.ndarray], sample_rate_Hz: float, *, n_
     f_1x = speed_rpm / 60.0 if speed_rpm and speed_rpm > 0 else None
     demod = Demodulator(f_1x, sample_rate_Hz, t_first_s) if f_1x else None
     for x in chunks:
-        x = np.asarray(x, dtype=np.float64)
-        moments.update(x)
-        welch.update(x)
+        x = np.asarray(x)
+        x64 = x.astype(np.float64, copy=False)
+        moments.update(x64)
+        welch.update(x)          # float32 records are transformed in single precision
         if demod is not None:
-            demod.update(x)
+            demod.update(x64)
         if callback is not None:
             callback(min(moments.n / n_samples, 1.0), "")
     freqs, G = welch.psd()

@@ -1,0 +1,161 @@
+"""Benchmark of the analysis: vibration metrics of a long record and the FRF step.
+
+    python benchmarks/bench_analysis.py [--minutes 60] [--hits 20] [--keep DIR]
+
+Writes, with daq.store, a temporary session holding a 4-channel vibration record at 25.6 kS/s
+(float32; 60 minutes are 1.47 GB) and a second one holding an impact run of 20 hits, then:
+
+1. reads the four signals with plain h5py (chunk by chunk) -- the baseline;
+2. computes the vibration metrics (analysis.session.analyze_session) in a subprocess, measuring
+   its wall time and peak resident memory (ru_maxrss);
+3. times the FRF step (analysis.frf: H1, H2, coherence) beside pyFRF on the same blocks.
+
+Targets: vibration metrics at least half the speed of the plain read (time ratio <= 2), peak
+memory under 300 MB whatever the record length, FRF no slower than pyFRF (ratio <= 1).
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+import numpy as np
+
+ROOT = Path(__file__).resolve().parents[1]
+FS = 25_600.0
+CHILD = r"""
+import json, resource, sys, time
+t0 = time.perf_counter()
+from analysis.session import AnalysisSettings, analyze_session
+base_kB = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
+t1 = time.perf_counter()
+result = analyze_session(sys.argv[1], AnalysisSettings())
+t2 = time.perf_counter()
+print(json.dumps({"wall_s": t2 - t1, "import_s": t1 - t0, "base_MB": base_kB / 1024,
+                  "peak_MB": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024,
+                  "rms": {k: v["rms"] for k, v in result.to_dict()["runs"][0]["signals"].items()}}))
+"""
+PLAIN_READ = r"""
+import json, resource, sys, time
+import h5py
+t0 = time.perf_counter()
+total = 0
+with h5py.File(sys.argv[1], "r") as f:
+    for name, ds in f["runs/run-0001/signals"].items():
+        for a in range(0, ds.shape[0], 1 << 20):
+            total += ds[a:a + (1 << 20)].size
+print(json.dumps({"wall_s": time.perf_counter() - t0, "samples": total,
+                  "peak_MB": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024}))
+"""
+
+
+def write_vibration_session(path: Path, minutes: float) -> int:
+    from daq.store import SessionWriter, SignalSpec
+
+    specs = [SignalSpec("disp_nose_x", "displacement", "m", FS, location="nose", direction="x"),
+             SignalSpec("disp_nose_y", "displacement", "m", FS, location="nose", direction="y"),
+             SignalSpec("acc_front", "acceleration", "m/s^2", FS, location="front_bearing"),
+             SignalSpec("acc_rear", "acceleration", "m/s^2", FS, location="rear_bearing")]
+    n_total = int(minutes * 60 * FS)
+    block = 1 << 18
+    rng = np.random.default_rng(0)
+    f_1x = 5000.0 / 60.0
+    with SessionWriter.create(path, rig={"name": "bench"}) as w:
+        run = w.begin_run("vibration", specs, t_start_s=0.0, speed_rpm=5000.0)
+        for a in range(0, n_total, block):
+            n = min(block, n_total - a)
+            t = (a + np.arange(n)) / FS
+            tone = np.cos(2 * np.pi * f_1x * t).astype(np.float32)
+            noise = rng.standard_normal((4, n), dtype=np.float32)
+            run.append_many({"disp_nose_x": 1e-6 * (tone + 0.1 * noise[0]),
+                             "disp_nose_y": 1e-6 * (tone + 0.1 * noise[1]),
+                             "acc_front": 0.8 * tone + 0.2 * noise[2],
+                             "acc_rear": 0.5 * tone + 0.2 * noise[3]})
+        run.end(t_end_s=n_total / FS)
+    return n_total
+
+
+def impact_blocks(n_hits: int):
+    sys.path.insert(0, str(ROOT / "tests"))
+    from sdof import Pulse, impact_record, rig_like_sdof
+
+    from analysis.impact import process_hits
+
+    pulses = [Pulse(0.02 + 0.5 * i, 0.3e-3, 200.0) for i in range(n_hits)]
+    force, response = impact_record(rig_like_sdof(), pulses, duration_s=0.5 * n_hits + 0.05,
+                                    force_noise_N=0.05, response_noise=1e-7, oversampling=4)
+    return process_hits(force, response, FS, band_Hz=(5.0, 2000.0))
+
+
+def best_of(fn, repeat: int) -> float:
+    times = []
+    for _ in range(repeat):
+        t0 = time.perf_counter()
+        fn()
+        times.append(time.perf_counter() - t0)
+    return min(times)
+
+
+def run_child(code: str, *args: str) -> dict:
+    proc = subprocess.run([sys.executable, "-c", code, *args], capture_output=True, text=True,
+                          cwd=ROOT, check=False)
+    if proc.returncode != 0:
+        raise SystemExit(f"benchmark child failed:\n{proc.stderr}")
+    return json.loads(proc.stdout.strip().splitlines()[-1])
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--minutes", type=float, default=60.0, help="vibration record length")
+    parser.add_argument("--hits", type=int, default=20, help="hits of the impact run")
+    parser.add_argument("--keep", type=Path, default=None, help="keep the session files here")
+    args = parser.parse_args()
+
+    with tempfile.TemporaryDirectory(dir=args.keep) as tmp:
+        vib = Path(tmp) / "vibration.h5"
+        t0 = time.perf_counter()
+        n = write_vibration_session(vib, args.minutes)
+        size_GB = vib.stat().st_size / 1e9
+        print(f"wrote {args.minutes:g} min x 4 channels at {FS:g} S/s ({n * 4:,} samples, "
+              f"{size_GB:.2f} GB) in {time.perf_counter() - t0:.1f} s")
+        read1 = run_child(PLAIN_READ, str(vib))
+        metrics = run_child(CHILD, str(vib))
+        read2 = run_child(PLAIN_READ, str(vib))     # page cache now as warm for both
+        read_s = min(read1["wall_s"], read2["wall_s"])
+        ratio = metrics["wall_s"] / read_s
+        print("\nvibration metrics (RMS, p-p, Welch, 1x, velocity RMS) of the whole record")
+        print(f"  plain h5py read        {read_s:8.2f} s   peak RSS {read1['peak_MB']:7.0f} MB")
+        print(f"  analysis               {metrics['wall_s']:8.2f} s   peak RSS "
+              f"{metrics['peak_MB']:7.0f} MB (after imports {metrics['base_MB']:.0f} MB)")
+        print(f"  time ratio analysis / read = {ratio:.2f}  (target <= 2.0: "
+              f"{'met' if ratio <= 2.0 else 'NOT met'})")
+        print(f"  peak memory {metrics['peak_MB']:.0f} MB  (target < 300 MB: "
+              f"{'met' if metrics['peak_MB'] < 300 else 'NOT met'})")
+
+    import pyFRF
+
+    from analysis.frf import frf
+
+    hits = impact_blocks(args.hits)
+    F, X = hits.force, hits.response
+    ours = best_of(lambda: frf(F, X, FS), 20)
+
+    def theirs() -> None:
+        est = pyFRF.FRF(int(FS), exc=F, resp=X, exc_type="f", resp_type="d", window="none")
+        est.get_H1(), est.get_H2(), est.get_coherence()
+
+    ref = best_of(theirs, 20)
+    print(f"\nFRF step, {F.shape[0]} hits of {F.shape[1]} samples (H1, H2, coherence)")
+    print(f"  pyFRF                  {1e3 * ref:8.2f} ms")
+    print(f"  analysis.frf           {1e3 * ours:8.2f} ms")
+    print(f"  time ratio ours / pyFRF = {ours / ref:.2f}  (target <= 1.0: "
+          f"{'met' if ours <= ref else 'NOT met'})")
+    print("\n(the machine is shared: figures taken under load)")
+
+
+if __name__ == "__main__":
+    main()

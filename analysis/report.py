@@ -26,7 +26,7 @@ import numpy as np
 from analysis import figures as figs
 from analysis.datasets import PaperFigure, paper_figures
 from analysis.fit import Comparison, Recommendation, vibration_curve, vibration_points
-from rigsim.errors import BadFileError
+from rigsim.errors import AnalysisError, BadFileError, RigError
 from rigsim.version import SOFTWARE
 
 ProgressCallback = Callable[[float, str], None]
@@ -379,8 +379,8 @@ def _stiffness_section(inputs: ReportInputs) -> Section:
                                       "runs with a stiffness)"]))
     comparison = inputs.comparison
     if comparison is None:
-        section.blocks.append(Notice(["no model fit: the rig description or the bearing model "
-                                      "was not available"]))
+        reasons = [w for w in inputs.warnings if "fit" in w or "rig description" in w]
+        section.blocks.append(Notice(["no model fit"] + reasons))
         points = _measured_points(inputs.result)
         if points[0].size:
             section.blocks.append(ReportFigure(
@@ -492,8 +492,10 @@ def _vibration_sections(inputs: ReportInputs) -> list[Section]:
         "RMS and peak-to-peak of every signal of every vibration run",
         ["run", "T (°C)", "speed (rpm)", "signal", "role", "unit", "RMS", "peak-to-peak",
          "velocity RMS 10-1000 Hz (m/s)"],
-        [[p.run_id, fmt(p.temperature_C, 4), fmt(p.speed_rpm), p.signal, p.role, p.unit,
-          fmt(p.rms), fmt(p.peak_to_peak), fmt(_velocity(result, p.run_id, p.signal))]
+        [[p.run_id, fmt(p.temperature_C, 4), fmt(p.speed_rpm, 6), p.signal, p.role, p.unit,
+          fmt(p.rms), fmt(p.peak_to_peak),
+          fmt(_velocity(result, p.run_id, p.signal)) if p.role == "acceleration"
+          else "n/a (not an acceleration)"]
          for p in points]))
     for signal in dict.fromkeys(p.signal for p in points):
         chosen = [p for p in points if p.signal == signal]
@@ -512,7 +514,7 @@ def _vibration_sections(inputs: ReportInputs) -> list[Section]:
     section.blocks.append(Table(
         "Vibration change between temperatures (rig analyze)",
         ["speed (rpm)", "signal", "from (°C)", "to (°C)", "RMS change", "peak-to-peak change"],
-        [[fmt(c.get("speed_rpm")), str(c.get("signal", DASH)), fmt(c.get("from_C"), 4),
+        [[fmt(c.get("speed_rpm"), 6), str(c.get("signal", DASH)), fmt(c.get("from_C"), 4),
           fmt(c.get("to_C"), 4), _pct(c.get("rms_change_percent")),
           _pct(c.get("peak_to_peak_change_percent"))] for c in changes]
         or [[DASH] * 6]))
@@ -542,7 +544,7 @@ def _vibration_sections(inputs: ReportInputs) -> list[Section]:
         rows = []
         for speed in sorted({sp.speed_rpm for sp in inputs.spectra}):
             first = next(sp for sp in inputs.spectra if sp.speed_rpm == speed)
-            rows.append([fmt(speed)] + [fmt(first.defect_lines_Hz.get(k)) for k in keys])
+            rows.append([fmt(speed, 6)] + [fmt(first.defect_lines_Hz.get(k)) for k in keys])
         spectra.blocks.append(Table("Defect frequencies (Hz, outer ring fixed)",
                                     ["speed (rpm)"] + [figs.DEFECT_STYLES.get(k, (k,))[0]
                                                        for k in keys], rows))
@@ -1129,3 +1131,60 @@ def _rig_rows(model) -> list[tuple[str, str]]:
         ("thermal interference (m/K, described)", fmt(model.interference_rate_m_per_K)),
         ("housing stiffness (N/m, described)", fmt(model.housing_stiffness_N_per_m)),
     ]
+
+
+# ---- temperature for a target (rig recommend) -------------------------------------------------
+
+def rig_description_near(result_path: Path, result: dict) -> dict | None:
+    """The rig description stored in the session a result JSON names, when that file is beside it."""
+    named = Path(str(result.get("session", "")))
+    candidate = named if named.is_absolute() else Path(result_path).parent / named
+    if not named.name or not candidate.is_file():
+        return None
+    info = session_info(candidate)
+    return info.rig or None
+
+
+def recommend(source: str | Path, *, target_stiffness_N_per_m: float | None = None,
+              target_vibration_percent: float | None = None, rig: str | Path | None = None,
+              speed_rpm: float | None = None, signal: str | None = None, metric: str = "rms",
+              max_temperature_C: float = 80.0,
+              progress: ProgressCallback | None = None) -> tuple[list[Recommendation], list[str]]:
+    """The bearing temperature setpoints for the targets, from a result JSON (and the rig).
+
+    The stiffness target uses the preferred physical explanation fitted to the impact runs
+    (the rig description comes from ``rig`` or from the session beside the result); the vibration
+    target uses the measured vibration trend. Returns the answers and the fit's warnings.
+    """
+    from analysis.fit import (StiffnessData, fit_stiffness_trend, rig_model,
+                              temperature_for_stiffness, temperature_for_vibration_change)
+    from rigsim.errors import ConfigError
+
+    if target_stiffness_N_per_m is None and target_vibration_percent is None:
+        raise ConfigError("give --target-stiffness N_PER_M and/or --target-vibration-change PERCENT")
+    source = Path(source)
+    result = load_result(source)
+    answers: list[Recommendation] = []
+    warnings: list[str] = []
+    if target_stiffness_N_per_m is not None:
+        description = rig if rig is not None else rig_description_near(source, result)
+        if description is None:
+            raise ConfigError(f"{source.name}: the session it names is not beside it, so the rig "
+                              "is not known: give --rig RIG.toml")
+        model = rig_model(description)
+        data = StiffnessData.from_result(result)
+        if data.n < 2:
+            raise AnalysisError(f"{source.name}: {data.n} impact run(s) with a stiffness; the fit "
+                                "needs at least 2")
+        comparison = fit_stiffness_trend(model, data, progress=progress)
+        warnings += comparison.warnings
+        chosen = comparison.fit(comparison.preferred or "linear")
+        low = min(model.reference_temperature_C, float(data.temperature_C.min()))
+        answers.append(temperature_for_stiffness(chosen, target_stiffness_N_per_m,
+                                                 range_C=(low, max_temperature_C)))
+        warnings.append(f"verdict of the fit: {comparison.verdict}")
+    if target_vibration_percent is not None:
+        answers += temperature_for_vibration_change(result, target_vibration_percent,
+                                                    speed_rpm=speed_rpm, signal=signal,
+                                                    metric=metric)
+    return answers, warnings

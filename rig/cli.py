@@ -29,6 +29,7 @@ _COMMAND_MODULES: tuple[str, ...] = (
     "rig.commands.model",
     "rig.commands.can",
     "rig.commands.analyze",
+    "rig.commands.report",
 )
 
 app = typer.Typer(

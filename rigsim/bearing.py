@@ -275,7 +275,7 @@ def _validate(g: BearingGeometry) -> None:
         raise GeometryError(
             f"{where}: {g.ball_count} balls of {g.ball_diameter_m * 1e3:.4g} mm do not fit on a pitch "
             f"diameter of {g.pitch_diameter_m * 1e3:.5g} mm (d_m sin(pi/Z) > D needs d_m > "
-            f"{need * 1e3:.4g} mm); pass allow_impossible_geometry to use it anyway")
+            f"{need * 1e3:.4g} mm); allow_impossible_geometry (--allow-impossible-geometry) accepts it")
 
 
 PRESETS = ("B7007C", "B7007C-table1")
@@ -848,7 +848,10 @@ def _solve_rings(op, ball_count, preload_N, radial_load_N, *, mode, target_axial
         balls_ok = np.all((np.abs(e1) <= f_tol) & (np.abs(e2) <= f_tol)
                           & (np.hypot(dx1, dx2) <= x_tol), axis=1)
         ring_ok = (np.abs(res_r) <= 1e-10 * scale) & (np.abs(da) <= a_tol) & (np.abs(dr) <= a_tol)
-        ring_ok &= (np.abs(res_a) <= a_tol) if mode == "rigid" else (np.abs(res_a) <= 1e-10 * scale)
+        if mode == "rigid":
+            ring_ok &= np.abs(res_a) <= a_tol
+        else:  # a stiff preload spring turns the rounding of the position into force
+            ring_ok &= np.abs(res_a) <= 1e-10 * scale + spring_rate * a_tol
         converged = balls_ok & ring_ok
         x1, x2 = x1 + dx1, x2 + dx2
         axial, radial = axial + da, radial + dr

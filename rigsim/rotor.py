@@ -105,17 +105,17 @@ class ShaftSection:
 
     def __post_init__(self):
         if not (math.isfinite(self.length_m) and self.length_m > 0):
-            raise GeometryError(f"shaft section length_m = {self.length_m} must be > 0")
+            raise GeometryError(f"shaft section length_m = {self.length_m}: must be > 0")
         if not (math.isfinite(self.outer_diameter_m) and self.outer_diameter_m > 0):
             raise GeometryError(
-                f"shaft section outer_diameter_m = {self.outer_diameter_m} must be > 0")
+                f"shaft section outer_diameter_m = {self.outer_diameter_m}: must be > 0")
         if not (0 <= self.inner_diameter_m < self.outer_diameter_m):
             raise GeometryError(
-                f"shaft section inner_diameter_m = {self.inner_diameter_m} must be in "
+                f"shaft section inner_diameter_m = {self.inner_diameter_m}: must be in "
                 f"[0, outer_diameter_m = {self.outer_diameter_m})")
         if self.elements is not None and (int(self.elements) != self.elements
                                           or self.elements < 1):
-            raise ConfigError(f"shaft section elements = {self.elements} must be an integer >= 1")
+            raise ConfigError(f"shaft section elements = {self.elements}: must be an integer >= 1")
 
     @property
     def area_m2(self) -> float:
@@ -141,35 +141,35 @@ class Shaft:
     def __post_init__(self):
         sections = tuple(self.sections)
         if not sections:
-            raise GeometryError("shaft: at least one section is needed")
+            raise GeometryError("shaft.sections: at least one section is needed")
         if not all(isinstance(s, ShaftSection) for s in sections):
-            raise ConfigError("shaft: sections must be ShaftSection objects")
+            raise ConfigError("shaft.sections: ShaftSection objects are needed")
         object.__setattr__(self, "sections", sections)
         per = self.elements_per_section
         if isinstance(per, bool) or not isinstance(per, (int, np.integer, list, tuple)) or (
                 not isinstance(per, (int, np.integer))
                 and not all(isinstance(n, (int, np.integer)) and n >= 1 for n in per)):
-            raise ConfigError(f"shaft: elements_per_section = {per!r} must be an integer >= 1 "
+            raise ConfigError(f"shaft.elements_per_section = {per!r}: an integer >= 1 "
                               "or a list of them, one per section")
         if isinstance(per, (int, np.integer)) and per < 1:
-            raise ConfigError(f"shaft: elements_per_section = {per} must be >= 1")
+            raise ConfigError(f"shaft.elements_per_section = {per}: must be >= 1")
         if not isinstance(per, (int, np.integer)):
             per = tuple(int(n) for n in per)
             if len(per) != len(sections):
-                raise ConfigError(f"shaft: elements_per_section has {len(per)} entries for "
+                raise ConfigError(f"shaft.elements_per_section: {len(per)} entries for "
                                   f"{len(sections)} sections")
             object.__setattr__(self, "elements_per_section", per)
         for name in ("youngs_modulus_Pa", "shear_modulus_Pa", "density_kg_per_m3"):
             value = getattr(self, name)
             if not (math.isfinite(value) and value > 0):
-                raise ConfigError(f"shaft: {name} = {value} must be > 0")
+                raise ConfigError(f"shaft.{name} = {value}: must be > 0")
         if self.shear_formula not in ("cowper", "hutchinson"):
-            raise ConfigError(f"shaft: shear_formula = {self.shear_formula!r} "
-                              "(cowper, hutchinson)")
+            raise ConfigError(f"shaft.shear_formula = {self.shear_formula!r}: must be "
+                              "'cowper' or 'hutchinson'")
         if not -1.0 < self.poisson_ratio < 0.5:
             raise ConfigError(
-                f"shaft: E = {self.youngs_modulus_Pa} Pa and G = {self.shear_modulus_Pa} Pa "
-                f"give a Poisson ratio {self.poisson_ratio:.3f} outside (-1, 0.5)")
+                f"shaft.shear_modulus_Pa = {self.shear_modulus_Pa}: with E = "
+                f"{self.youngs_modulus_Pa} Pa it gives a Poisson ratio {self.poisson_ratio:.3f} outside (-1, 0.5)")
 
     @classmethod
     def from_dict(cls, d: dict, where: str = "shaft") -> Shaft:
@@ -189,8 +189,8 @@ class Shaft:
                         {"length_m", "outer_diameter_m"}, w)
             try:
                 sections.append(ShaftSection(**{k: _number(v, f"{w}.{k}") for k, v in s.items()}))
-            except GeometryError as exc:
-                raise GeometryError(f"{w}: {exc}") from None
+            except ConfigError as exc:
+                raise type(exc)(str(exc).replace("shaft section ", f"{w}.", 1)) from None
         kwargs = {k: d[k] for k in allowed - {"sections"} if k in d}
         for k in ("youngs_modulus_Pa", "shear_modulus_Pa", "density_kg_per_m3"):
             if k in kwargs:
@@ -198,7 +198,7 @@ class Shaft:
         try:
             return cls(sections=tuple(sections), **kwargs)
         except ConfigError as exc:
-            raise type(exc)(f"{where}: {exc}".replace(f"{where}: shaft: ", f"{where}: ")) from None
+            raise type(exc)(str(exc).replace("shaft.", f"{where}.", 1)) from None
 
     def to_dict(self) -> dict:
         """The rig-file table of this shaft (JSON-able; Shaft.from_dict(to_dict()) == self)."""

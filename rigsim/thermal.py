@@ -477,8 +477,16 @@ class ThermalSystem:
         system's clock within (now, now + duration] (none when sample_period_s is None)."""
         if not (math.isfinite(duration_s) and duration_s >= 0):
             raise ConfigError(f"thermal advance: duration_s = {duration_s} must be >= 0")
-        if sample_period_s is not None and not sample_period_s > 0:
-            raise ConfigError(f"thermal advance: sample_period_s = {sample_period_s} must be > 0")
+        if sample_period_s is not None:
+            if not sample_period_s > 0:
+                raise ConfigError(f"thermal advance: sample_period_s = {sample_period_s} "
+                                  "must be > 0")
+            ratio = max(self.period_s, sample_period_s) / min(self.period_s, sample_period_s)
+            if abs(ratio - round(ratio)) > 1e-6:
+                # aligned grids reuse a few cached exponentials; others would need one per sample
+                raise ConfigError(f"thermal advance: sample_period_s = {sample_period_s} and the "
+                                  f"control period_s = {self.period_s} must be multiples of "
+                                  "one another")
         net = self.network
         t_end = net.time_s + duration_s
         eps = 1e-9 * max(1.0, abs(t_end))

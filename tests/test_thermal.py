@@ -132,6 +132,21 @@ def test_samples_match_step_by_step_propagation():
     np.testing.assert_allclose(trace.temperatures_C[[1999, 3999, 5999]], rows, rtol=1e-12)
 
 
+def test_sampling_grid_and_partial_advances():
+    a, b = ThermalSystem.from_dict(DEFAULT_THERMAL), ThermalSystem.from_dict(DEFAULT_THERMAL)
+    a.set_setpoint(45.0)
+    b.set_setpoint(45.0)
+    slow = a.advance(120.0, 5.0)  # samples every 5 s, control every 1 s
+    np.testing.assert_allclose(slow.t_s, np.arange(1, 25) * 5.0)
+    pieces = [b.advance(d, 5.0) for d in (2.5, 40.2, 77.3)]  # off-grid pieces, same clock
+    t = np.concatenate([p.t_s for p in pieces])
+    T = np.concatenate([p.temperatures_C for p in pieces])
+    np.testing.assert_allclose(t, slow.t_s)
+    np.testing.assert_allclose(T, slow.temperatures_C, rtol=1e-12)
+    with pytest.raises(ConfigError, match="multiples of one another"):
+        a.advance(10.0, 0.3)
+
+
 def test_pid_anti_windup_and_limits():
     pid = PID(kp_W_per_K=10.0, ki_W_per_K_s=0.5, output_min_W=0.0, output_max_W=100.0)
     outputs = [pid.update(100.0, 20.0, 1.0) for _ in range(1000)]

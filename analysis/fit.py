@@ -762,7 +762,9 @@ def rig_model(description) -> RigModel:
     from rigsim.rotor import Shaft
 
     if isinstance(description, dict):
-        description = rig_description.parse(description, "session rig attribute")
+        # rigsim.Rig.description adds the file name and the seed to the rig file's content
+        content = {k: v for k, v in description.items() if k not in ("file", "seed")}
+        description = rig_description.parse(content, "session rig attribute")
     elif not isinstance(description, rig_description.RigDescription):
         description = rig_description.load(description)
     d = description

@@ -1,8 +1,11 @@
 """rigsim.rotor against closed forms and published figures (never against its own output)."""
+import itertools
 import math
 
 import numpy as np
 import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
 from scipy.optimize import brentq
 
 from rigsim.errors import ConfigError, GeometryError
@@ -406,3 +409,63 @@ def test_hollow_section_and_reassembly(paper_shaft):
     r2 = r.with_supports([Support(0.03, 9.156e7), Support(0.19, 9.156e7)])
     # PHYSICS-NOTES: 9.15e7 N/m per support gives +12 % at the nose
     assert r2.static_stiffness(0.3) / r.static_stiffness(0.3) == pytest.approx(1.12, abs=0.002)
+
+
+# --- property: any stepped overhung shaft against the unit-load integrals ---------------------
+
+def unit_load_nose_compliance(sections, z_rear, z_front, k_rear, k_front):
+    """Mohr integrals int M m / EI + int V v / (kappa G A) for a unit force at the nose, with M
+    linear per piece (Simpson's rule is exact for M^2), plus the support terms."""
+    z_nose = sum(length for length, _ in sections)
+    span, overhang = z_front - z_rear, z_nose - z_front
+
+    def moment(z):
+        if z <= z_rear:
+            return 0.0
+        if z <= z_front:
+            return overhang * (z - z_rear) / span
+        return z_nose - z
+
+    def shear(z):
+        return 0.0 if z < z_rear else (overhang / span if z < z_front else 1.0)
+
+    breaks, start = [], 0.0
+    for length, d in sections:
+        breaks.append((start, start + length, d))
+        start += length
+    total = 0.0
+    for a, b, d in breaks:
+        A, I = section_props(d)
+        kappa = shear_coefficient(NU)
+        for lo, hi in _split(a, b, (z_rear, z_front)):
+            mid = 0.5 * (lo + hi)
+            total += (hi - lo) / 6 * (moment(lo) ** 2 + 4 * moment(mid) ** 2
+                                      + moment(hi) ** 2) / (E * I)
+            total += (hi - lo) * shear(mid) ** 2 / (kappa * G * A)
+    return total + ((span + overhang) ** 2 / k_front + overhang**2 / k_rear) / span**2
+
+
+def _split(a, b, points):
+    cuts = [a] + [p for p in points if a < p < b] + [b]
+    return list(itertools.pairwise(cuts))
+
+
+@settings(max_examples=25, deadline=None)
+@given(lengths=st.lists(st.floats(0.02, 0.12), min_size=2, max_size=4),
+       diameters=st.lists(st.floats(0.015, 0.05), min_size=4, max_size=4),
+       rear=st.floats(0.0, 0.3), front=st.floats(0.45, 0.9),
+       k_rear=st.floats(1e7, 1e9), k_front=st.floats(1e7, 1e9))
+def test_stepped_shaft_static_compliance_property(lengths, diameters, rear, front, k_rear,
+                                                  k_front):
+    sections = list(zip(lengths, diameters))
+    total = sum(lengths)
+    z_rear, z_front = rear * total, front * total
+    shaft = Shaft([ShaftSection(length, d) for length, d in sections], E, G, RHO,
+                  elements_per_section=2)
+    rotor = Rotor(shaft, [Support(z_rear, k_rear), Support(z_front, k_front)],
+                  extra_nodes_m=[0.5 * total])
+    expected = unit_load_nose_compliance(sections, z_rear, z_front, k_rear, k_front)
+    assert rotor.static_compliance(total) == pytest.approx(expected, rel=1e-9)
+    # Maxwell-Betti
+    assert rotor.static_compliance(total, 0.5 * total) == pytest.approx(
+        rotor.static_compliance(0.5 * total, total), rel=1e-9)

@@ -4,7 +4,7 @@ import math
 
 import numpy as np
 import pytest
-from hypothesis import given, settings
+from hypothesis import assume, given, settings
 from hypothesis import strategies as st
 from scipy.optimize import brentq
 
@@ -462,6 +462,10 @@ def test_stepped_shaft_static_compliance_property(lengths, diameters, rear, fron
     z_rear, z_front = rear * total, front * total
     shaft = Shaft([ShaftSection(length, d) for length, d in sections], E, G, RHO,
                   elements_per_section=2)
+    # positions within 1 um of a node snap to it (by design); keep the draws clear of that
+    nodes = shaft.base_mesh_m()
+    assume(all(np.min(np.abs(nodes - z)) > 1e-5 or np.min(np.abs(nodes - z)) == 0
+               for z in (z_rear, z_front, 0.5 * total)))
     rotor = Rotor(shaft, [Support(z_rear, k_rear), Support(z_front, k_front)],
                   extra_nodes_m=[0.5 * total])
     expected = unit_load_nose_compliance(sections, z_rear, z_front, k_rear, k_front)

@@ -82,6 +82,7 @@ _SERIES_CHUNK = 1024
 _TABLE_CHUNK = 256
 _COMMIT_CHUNK = 512
 _DEFAULT_RESERVE_BYTES = 8 * 1024 * 1024
+_END_ATTRS_ROOM = 256 * 1024   # what writing the end attributes may need, with a margin
 
 
 class DiskFullError(RigError):
@@ -164,6 +165,8 @@ class SessionWriter:
         self._can: h5py.Dataset | None = None
         self._bytes_since_check = 0
         self._last_space_check = 0.0
+        self._failing = False
+        self._ballast: Path | None = None
 
     # ---- creation ---------------------------------------------------------------------------
     @classmethod
@@ -231,7 +234,30 @@ class SessionWriter:
                 raise DiskFullError(f"{path}: disk full while creating the session") from exc
             raise BadFileError(f"{path}: cannot create the session file: {exc}") from exc
         writer._open(enter_swmr=True)
+        writer._lay_ballast()
         return writer
+
+    def _lay_ballast(self) -> None:
+        """Hold up to 1 MiB of disk in ``<name>.reserve`` while recording: on a disk that fills
+        up suddenly (another process), deleting it makes room for the end attributes."""
+        if self._reserve_bytes <= 0:
+            return
+        self._ballast = self.path.with_name(self.path.name + ".reserve")
+        try:
+            with self._ballast.open("wb") as fh:
+                fh.write(bytes(min(self._reserve_bytes, 1 << 20)))
+                fh.flush()
+                os.fsync(fh.fileno())
+        except OSError as exc:
+            self._ballast.unlink(missing_ok=True)
+            self._ballast = None
+            self._fail_and_raise(exc, "reserving space for the end of the session",
+                                 healthy=True)
+
+    def _drop_ballast(self) -> None:
+        if self._ballast is not None:
+            self._ballast.unlink(missing_ok=True)
+            self._ballast = None
 
     # ---- session-level data ---------------------------------------------------------------
     def begin_run(self, kind: str, signals: Sequence[SignalSpec], *, t_start_s: float,
@@ -298,7 +324,7 @@ class SessionWriter:
             self._fail_and_raise(exc, "creating run " + run_id)
         self._n_runs += 1
         self._enter_swmr()
-        self._run = RunWriter(self, run_id, list(signals), firsts)
+        self._run = RunWriter(self, run_id, list(signals), firsts, t_start_s)
         self._run._bind(self._file)
         return self._run
 
@@ -375,6 +401,7 @@ class SessionWriter:
         if self._closed:
             return
         _check_choice(exit_status, EXIT_STATUSES, "exit_status")
+        self._drop_ballast()
         if self._run is not None:
             self._run.end(t_end_s=self._run.t_data_end_s(), exit_status=exit_status,
                           reason=reason or "session closed while the run was open")
@@ -451,7 +478,12 @@ class SessionWriter:
             self._fail_and_raise(exc, f"appending to {where}")
 
     def _flush(self, n_bytes: int) -> None:
+        """Flush, then (every so often) check the space left. Call it only once the writer's
+        own state is up to date: a failing check closes the session."""
         self._file.flush()
+        self._account(n_bytes)
+
+    def _account(self, n_bytes: int) -> None:
         self._bytes_since_check += n_bytes
         if self._bytes_since_check * 4 >= self._reserve_bytes or \
                 time.monotonic() - self._last_space_check > 0.5:
@@ -467,52 +499,80 @@ class SessionWriter:
         if left < self._reserve_bytes:
             exc = OSError(errno.ENOSPC, f"only {left} bytes left for {self.path} "
                                         f"(reserve {self._reserve_bytes})")
-            self._fail_and_raise(exc, "checking the free space")
+            self._fail_and_raise(exc, "checking the free space", healthy=True)
 
-    def _fail_and_raise(self, exc: BaseException, doing: str) -> None:
-        """A write failed: on a full disk, close with "fail" as far as possible, then raise."""
+    def _fail_and_raise(self, exc: BaseException, doing: str, *, healthy: bool = False) -> None:
+        """A write failed: on a full disk, close with "fail" as far as possible, then raise.
+
+        ``healthy``: the HDF5 handle is still sound (the reserve check stopped the session
+        before the disk was full), so the session is closed the ordinary way.
+        """
         if not _is_disk_full(exc):
             raise RigError(f"{self.path}: HDF5 error while {doing}: {_one_line(exc)}") from exc
         message = f"{self.path}: disk full while {doing} ({_one_line(exc)}); session ended " \
                   "with exit status 'fail', everything committed is readable"
-        self._abandon("fail", message)
+        if self._failing:          # a failure while closing after a failure: give up here
+            raise DiskFullError(message) from exc
+        self._failing = True
+        self._drop_ballast()       # room for the end attributes, before anything is written
+        if healthy:
+            try:
+                self.close("fail", message)
+            except RigError:
+                self._abandon("fail", message)
+        else:
+            self._abandon("fail", message)
         raise DiskFullError(message) from exc
 
     def _abandon(self, exit_status: str, reason: str) -> None:
-        """Best effort after a failed write: close, reopen without SWMR, write the end status.
+        """Best effort after a failed write: drop the handle, reopen, write the end status.
 
-        Nothing here may raise: the committed data is on disk whatever happens; what cannot be
-        written is left to :func:`repair` (which the reader's warnings advise).
+        A handle whose flush failed can neither be closed (HDF5 keeps it open, still dirty,
+        and crashes at exit) nor be trusted to write, so its file descriptor is pointed at
+        /dev/null first: whatever it still flushes goes nowhere and the file on disk stays as
+        the failure left it. Then the superblock is fixed (flags, end of file) and a fresh handle
+        writes the end attributes. Nothing here may raise: the committed data is on disk
+        whatever happens; what cannot be written is left to :func:`repair`.
         """
         run, self._run = self._run, None
         self._closed = True
-        try:
-            if self._file is not None:
-                self._file.close()
-        except Exception:  # noqa: BLE001, S110 -- the handle is beyond use either way
-            pass
+        if self._file is not None:
+            _discard(self._file, self.path)
         self._file = None
+        self._drop_ballast()
         try:
             superblock.clear_status_flags(self.path)
-            with h5py.File(self.path, "r+", libver=_LIBVER) as f:
-                if run is not None and run.run_id in f["runs"]:
-                    g = f["runs"][run.run_id]
-                    _truncate_run_to_commits(g)
-                    g.attrs["t_end_s"] = np.float64(_run_data_end_s(g))
-                    g.attrs["exit_status"] = exit_status
-                    g.attrs["reason"] = _limit(reason, 1000)
-                f.attrs["exit_status"] = exit_status
-                f.attrs["reason"] = _limit(reason, 1000)
-        except Exception:  # noqa: BLE001, S110 -- see docstring
-            pass
+            superblock.fix_short_file(self.path)
+            if _bytes_left(self.path) < _END_ATTRS_ROOM:
+                return   # a flush failing half-way outside SWMR would corrupt what is there
+            f = h5py.File(self.path, "r+", libver=_LIBVER)
+        except Exception:  # noqa: BLE001 -- see docstring
+            return
+        try:
+            if run is not None and run.run_id in f["runs"]:
+                g = f["runs"][run.run_id]
+                _truncate_run_to_commits(g)
+                g.attrs["t_end_s"] = np.float64(_run_data_end_s(g))
+                g.attrs["exit_status"] = exit_status
+                g.attrs["reason"] = _limit(reason, 1000)
+            f.attrs["exit_status"] = exit_status
+            f.attrs["reason"] = _limit(reason, 1000)
+            f.close()
+        except Exception:  # noqa: BLE001 -- see docstring
+            _discard(f, self.path)
+            try:   # the failed attempt wrote nothing but the "open for write" flag: take it back
+                superblock.clear_status_flags(self.path)
+            except Exception:  # noqa: BLE001, S110 -- see docstring
+                pass
 
 
 class RunWriter:
     """Appends blocks to the signals of one run; made by :meth:`SessionWriter.begin_run`."""
 
     def __init__(self, session: SessionWriter, run_id: str, specs: list[SignalSpec],
-                 firsts: dict[str, float]) -> None:
+                 firsts: dict[str, float], t_start_s: float) -> None:
         self.run_id = run_id
+        self.t_start_s = float(t_start_s)
         self._session = session
         self._specs = {s.name: s for s in specs}
         self._dtypes = {s.name: np.dtype(s.dtype) for s in specs}
@@ -539,7 +599,7 @@ class RunWriter:
         """Session time just after the last committed sample of any signal."""
         ends = [self._firsts[n] + self._lengths[n] / self._specs[n].sample_rate_Hz
                 for n in self._specs if self._lengths[n]]
-        return max(ends) if ends else math.nan
+        return max(ends) if ends else self.t_start_s
 
     def append(self, name: str, samples: Any, *, flags: int = 0,
                host_time_ns: int | None = None) -> int:
@@ -584,12 +644,13 @@ class RunWriter:
             k = self._n_commits
             self._commits.resize((k + rows.size,))
             self._commits[k:] = rows
-            self._session._flush(n_bytes + rows.nbytes)
+            self._session._file.flush()
         except (OSError, RuntimeError) as exc:
             self._session._fail_and_raise(exc, f"appending to run {self.run_id}")
         self._n_commits += rows.size
         for name in todo:
             self._lengths[name] += arrays[name].size
+        self._session._account(n_bytes + rows.nbytes)
         return firsts
 
     def append_event(self, t_s: float, kind: str, *, channel: str = "", value: float = math.nan,
@@ -666,7 +727,7 @@ class Session:
         try:
             return _open_h5(self.path, swmr=False)
         except _StillOpenForWrite:
-            f = _open_h5(self.path, swmr=True)
+            f = _open_retrying(self.path)
             self._open_warning = (f"{self.path} was not closed (a recorder is writing it, or died "
                                   "while writing it): opened read-only in SWMR mode; if no "
                                   "recorder is running, run `rig repair` on it")
@@ -694,27 +755,27 @@ class Session:
             warnings += run._warnings
         self.warnings = warnings
 
-    def refresh(self) -> bool:
+    def refresh(self, retry_s: float = 0.5) -> bool:
         """Follow mode: reopen the file and see newly committed data, runs and attributes.
 
-        Returns False (and keeps the previous view) when the file could not be reopened just now,
-        e.g. while the recorder switches between runs; call again later.
+        The old handle is closed first: HDF5 shares one open file (and its metadata cache) per
+        process, so opening the file again beside it would show the stale view. Returns False
+        when the file could not be reopened within ``retry_s`` (e.g. the recorder is switching
+        between runs): the view is then unavailable until a later refresh() succeeds.
         """
-        try:
-            new = _open_h5(self.path, swmr=True)
-        except (BadFileError, _StillOpenForWrite):
-            return False
-        old, self._file = self._file, new
+        self.close()
         self._generation += 1
-        try:
-            self._load()
-        except (OSError, RuntimeError, KeyError, BadFileError):
-            self._file = old
-            self._generation += 1
-            new.close()
-            return False
-        old.close()
-        return True
+        deadline = time.monotonic() + retry_s
+        while True:
+            try:
+                self._file = _open_h5(self.path, swmr=True)
+                self._load()
+                return True
+            except (OSError, RuntimeError, KeyError, BadFileError, _StillOpenForWrite):
+                self.close()
+                if time.monotonic() > deadline:
+                    return False
+                time.sleep(0.01)
 
     def close(self) -> None:
         if self._file is not None:
@@ -743,7 +804,7 @@ class Session:
 
     @property
     def series_names(self) -> list[str]:
-        return sorted(self._file["series"].keys()) if "series" in self._file else []
+        return sorted(self._h5()["series"].keys()) if "series" in self._h5() else []
 
     def series_arrays(self, name: str) -> tuple[np.ndarray, np.ndarray]:
         """``(t_s, value)`` of a series; cut to the shorter of the two (a crash between them)."""
@@ -766,38 +827,39 @@ class Session:
 
     def series_by_role(self, role: str) -> list[str]:
         return [n for n in self.series_names
-                if _as_str(self._file["series"][n].attrs.get("role")) == role]
+                if _as_str(self._h5()["series"][n].attrs.get("role")) == role]
 
     def events(self) -> pd.DataFrame:
         """Session-level events (``/events``): t_s, kind, channel, value, note."""
-        return _events_frame(self._file.get("events", None))
+        return _events_frame(self._h5().get("events", None))
 
     def can_frames(self) -> np.ndarray:
-        if "can" in self._file and "frames" in self._file["can"]:
-            return self._file["can"]["frames"][()]
+        if "can" in self._h5() and "frames" in self._h5()["can"]:
+            return self._h5()["can"]["frames"][()]
         return np.zeros(0, CAN_FRAME_DTYPE)
 
     @property
     def can_dbc(self) -> str | None:
-        if "can" in self._file and "frames" in self._file["can"]:
-            return _as_str(self._file["can"]["frames"].attrs.get("dbc"))
+        if "can" in self._h5() and "frames" in self._h5()["can"]:
+            return _as_str(self._h5()["can"]["frames"].attrs.get("dbc"))
         return None
 
     def truth(self, run_id: str) -> dict[str, float] | None:
         """``/truth/runs/<run_id>`` (simulated sessions; for tests, never for analysis)."""
         path = f"truth/runs/{run_id}"
-        if path not in self._file:
+        if path not in self._h5():
             return None
-        return {k: float(v) for k, v in self._file[path].attrs.items()}
+        return {k: float(v) for k, v in self._h5()[path].attrs.items()}
 
     def _series_group(self, name: str) -> h5py.Group:
-        if "series" not in self._file or name not in self._file["series"]:
+        if "series" not in self._h5() or name not in self._h5()["series"]:
             raise ConfigError(f"{self.path}: no series {name!r}; series: {self.series_names}")
-        return self._file["series"][name]
+        return self._h5()["series"][name]
 
     def _h5(self) -> h5py.File:
         if self._file is None:
-            raise RigError(f"{self.path}: the session is closed")
+            raise RigError(f"{self.path}: the session is closed (or unavailable after a failed "
+                           "refresh(); call refresh() again)")
         return self._file
 
 
@@ -1097,6 +1159,10 @@ def repair(path: str | os.PathLike) -> list[str]:
     if flags:
         actions.append(f"/: cleared superblock status flags 0x{flags:02x} "
                        "(the writer never closed the file)")
+        short = superblock.fix_short_file(path)
+        if short:
+            actions.append(f"/: the writer died extending the file to {short[0]} bytes, "
+                           f"{short[1]} reached the disk; made the two agree")
     f = _open_h5(path, swmr=False, mode="r+")
     try:
         _session_attrs(path, f)
@@ -1478,12 +1544,28 @@ def _open_h5(path: Path, *, swmr: bool, mode: str = "r") -> h5py.File:
         text = str(exc)
         if "already open for write" in text or "consistency flags" in text:
             raise _StillOpenForWrite(text) from exc
+        if "not already open for SWMR writing" in text:
+            raise BadFileError(f"{path}: its writer stopped while the file was open for writing "
+                               f"outside SWMR; run `rig repair {path}`") from exc
         if not h5py.is_hdf5(path):
             raise BadFileError(f"{path}: not an HDF5 file") from exc
         if "truncated" in text or "eof" in text.lower():
             raise BadFileError(f"{path}: truncated HDF5 file (shorter than its superblock "
                                "says); it cannot be read") from exc
         raise BadFileError(f"{path}: cannot open the HDF5 file: {_one_line(exc)}") from exc
+
+
+def _open_retrying(path: Path, tries: int = 5) -> h5py.File:
+    """SWMR read-only open; a live recorder is outside SWMR for a few ms between runs."""
+    for _ in range(tries - 1):
+        try:
+            return _open_h5(path, swmr=True)
+        except (BadFileError, _StillOpenForWrite):
+            time.sleep(0.05)
+    try:
+        return _open_h5(path, swmr=True)
+    except _StillOpenForWrite as exc:
+        raise BadFileError(f"{path}: open for writing elsewhere; cannot read it now") from exc
 
 
 def _session_attrs(path: Path, f: h5py.File) -> dict[str, Any]:
@@ -1602,6 +1684,33 @@ def _bytes_left(path: Path) -> int:
     except (ImportError, OSError, ValueError):
         pass
     return left
+
+
+def _discard(f: h5py.File, path: Path) -> None:
+    """Close a handle whose writes failed, without letting it write anything more.
+
+    The handle's file descriptors are found by inode (asking h5py for them crashes on a handle
+    in this state) and pointed at /dev/null before the close.
+    """
+    try:
+        target = os.stat(path)
+        fds = [int(x) for x in os.listdir("/proc/self/fd")] if os.path.isdir("/proc/self/fd") \
+            else range(3, 1024)
+        for fd in fds:
+            try:
+                st = os.fstat(fd)
+            except OSError:
+                continue
+            if (st.st_dev, st.st_ino) == (target.st_dev, target.st_ino):
+                null = os.open(os.devnull, os.O_RDWR)
+                os.dup2(null, fd)
+                os.close(null)
+    except OSError:
+        pass
+    try:
+        f.close()
+    except Exception:  # noqa: BLE001, S110 -- nothing of it reaches the file any more
+        pass
 
 
 def _one_line(exc: BaseException) -> str:

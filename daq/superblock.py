@@ -87,6 +87,9 @@ class Superblock:
     version: int
     status_flags: int    # 0 for versions 0/1 (not kept there)
     size: int            # bytes covered by the checksum, plus the checksum itself (0 for v0/1)
+    size_of_offsets: int = 8
+    base_address: int = 0
+    eof_address: int = 0  # end-of-file address the library stored (relative to base_address)
 
 
 def read_superblock(path: str | os.PathLike) -> Superblock:
@@ -121,7 +124,28 @@ def read_superblock(path: str | os.PathLike) -> Superblock:
     if hashlittle(block[:body_len]) != stored:
         raise BadFileError(f"{path}: HDF5 superblock checksum mismatch at byte {offset}; "
                            "the file is damaged")
-    return Superblock(offset, version, block[FLAGS_OFFSET], body_len + 4)
+    o = size_of_offsets
+    base = int.from_bytes(block[12:12 + o], "little")
+    eof = int.from_bytes(block[12 + 2 * o:12 + 3 * o], "little")
+    return Superblock(offset, version, block[FLAGS_OFFSET], body_len + 4, o, base, eof)
+
+
+def _rewrite(path: Path, sb: Superblock, *, flags: int | None = None,
+             eof_address: int | None = None) -> None:
+    """Write new flags and/or end-of-file address into a v2/3 superblock, with its checksum."""
+    with path.open("r+b") as fh:
+        fh.seek(sb.offset)
+        block = bytearray(fh.read(sb.size))
+        if flags is not None:
+            block[FLAGS_OFFSET] = flags
+        if eof_address is not None:
+            o = sb.size_of_offsets
+            block[12 + 2 * o:12 + 3 * o] = eof_address.to_bytes(o, "little")
+        block[-4:] = hashlittle(bytes(block[:-4])).to_bytes(4, "little")
+        fh.seek(sb.offset)
+        fh.write(block)
+        fh.flush()
+        os.fsync(fh.fileno())
 
 
 def clear_status_flags(path: str | os.PathLike) -> int:
@@ -134,15 +158,29 @@ def clear_status_flags(path: str | os.PathLike) -> int:
     sb = read_superblock(path)
     if sb.version < 2 or sb.status_flags == 0:
         return 0
-    with path.open("r+b") as fh:
-        fh.seek(sb.offset)
-        block = bytearray(fh.read(sb.size))
-        block[FLAGS_OFFSET] = 0
-        body = bytes(block[:-4])
-        fh.seek(sb.offset + FLAGS_OFFSET)
-        fh.write(b"\x00")
-        fh.seek(sb.offset + sb.size - 4)
-        fh.write(hashlittle(body).to_bytes(4, "little"))
-        fh.flush()
-        os.fsync(fh.fileno())
+    _rewrite(path, sb, flags=0)
     return sb.status_flags
+
+
+def fix_short_file(path: str | os.PathLike) -> tuple[int, int] | None:
+    """Make a file the writer died extending readable: returns (stored end, actual size) or None.
+
+    A writer that fails (disk full) or dies while flushing can leave the superblock's
+    end-of-file address beyond the bytes that reached the disk, and HDF5 then refuses the file as
+    "truncated". The file is extended with a hole (zeros, no disk space on most file systems)
+    up to the stored end; where even that is refused (a file-size limit), the stored end is
+    lowered to the actual size instead. Only for crashed files -- never for a file cut short.
+    """
+    path = Path(path)
+    sb = read_superblock(path)
+    if sb.version < 2:
+        return None
+    stored_end = sb.base_address + sb.eof_address
+    actual = path.stat().st_size
+    if stored_end <= actual:
+        return None
+    try:
+        os.truncate(path, stored_end)
+    except OSError:
+        _rewrite(path, sb, eof_address=actual - sb.base_address)
+    return stored_end, actual

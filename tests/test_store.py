@@ -12,9 +12,22 @@ import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
-from daq.store import (CAN_FRAME_DTYPE, COMMIT_DTYPE, EVENT_DTYPE, FLAG_CLIPPED, FLAG_GAP_BEFORE,
-                       FLAG_OVERFLOW, FORMAT, FORMAT_VERSION, SeriesSpec, SessionWriter,
-                       SignalSpec, open_session, repair, validate)
+from daq.store import (
+    CAN_FRAME_DTYPE,
+    COMMIT_DTYPE,
+    EVENT_DTYPE,
+    FLAG_CLIPPED,
+    FLAG_GAP_BEFORE,
+    FLAG_OVERFLOW,
+    FORMAT,
+    FORMAT_VERSION,
+    SeriesSpec,
+    SessionWriter,
+    SignalSpec,
+    open_session,
+    repair,
+    validate,
+)
 from rigsim.errors import BadFileError, ConfigError, RigError
 from rigsim.version import SOFTWARE
 

@@ -142,13 +142,11 @@ class ThermalNetwork:
                     raise ConfigError(f"{where}.between: unknown node {end!r} (nodes: "
                                       f"{', '.join(self.nodes)}, ambient)")
             if a == b:
-                raise ConfigError(f"{where}.between: a link joins two different nodes")
+                raise ConfigError(f"{where}.between = [{a!r}, {b!r}]: the two ends must differ")
             if not (math.isfinite(g) and g >= 0):
                 raise ConfigError(f"{where}.conductance_W_per_K = {g}: must be >= 0")
             if AMBIENT in (a, b):
                 g_ambient[index[b if a == AMBIENT else a]] += g
-                if a == b == AMBIENT:
-                    raise ConfigError(f"{where}.between: ambient to ambient")
             else:
                 i, j = index[a], index[b]
                 laplacian[i, i] += g
@@ -158,9 +156,10 @@ class ThermalNetwork:
         self._index = index
         self.conductance_matrix_W_per_K = laplacian + np.diag(g_ambient)
         self.ambient_conductances_W_per_K = g_ambient
-        if not _reaches_ambient(laplacian, g_ambient):
-            raise ConfigError("thermal.links: every node needs a path to the ambient "
-                              "(else its temperature grows without bound)")
+        isolated = [self.nodes[i] for i in _cut_off_from_ambient(laplacian, g_ambient)]
+        if isolated:
+            raise ConfigError(f"thermal.links: node(s) {', '.join(isolated)} have no path to the "
+                              "ambient (their temperature would grow without bound)")
         self.heater_node = heater_node if heater_node is not None else (
             "heater" if "heater" in index else self.nodes[0])
         if self.heater_node not in index:
@@ -315,7 +314,8 @@ class ThermalNetwork:
         return stack[0] @ self._T + stack[1] @ u
 
 
-def _reaches_ambient(laplacian: np.ndarray, g_ambient: np.ndarray) -> bool:
+def _cut_off_from_ambient(laplacian: np.ndarray, g_ambient: np.ndarray) -> list[int]:
+    """Indices of the nodes with no conducting path to the ambient."""
     n = len(g_ambient)
     reached = set(np.flatnonzero(g_ambient > 0).tolist())
     frontier = list(reached)
@@ -325,7 +325,7 @@ def _reaches_ambient(laplacian: np.ndarray, g_ambient: np.ndarray) -> bool:
             if int(j) not in reached:
                 reached.add(int(j))
                 frontier.append(int(j))
-    return len(reached) == n
+    return [i for i in range(n) if i not in reached]
 
 
 # --- heater and controller -----------------------------------------------------------------------

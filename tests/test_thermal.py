@@ -198,7 +198,7 @@ def bad(mutate):
      r"thermal.controller.sensor_node = 'spindle': not a node"),
     (lambda d: d["controller"].update(kp=3.0), r"thermal.controller.kp: unknown key"),
     (lambda d: d["nodes"].update(island={"capacity_J_per_K": 10.0}),
-     r"path to the ambient"),
+     r"thermal.links: node\(s\) island have no path to the ambient"),
     (lambda d: d["nodes"]["heater"].update(capacity_J_per_K="lots"),
      r"thermal.nodes.heater.capacity_J_per_K = 'lots': a finite number"),
 ])

@@ -150,6 +150,16 @@ def half_sine_modal_response(t_s: np.ndarray, modal: ModalArrays, peak_N: float,
     return y
 
 
+def half_sine_free_decay(modal: ModalArrays, peak_N: float, duration_s: float, *,
+                         derivative: int = 0) -> np.ndarray:
+    """Per-mode coefficients ``C_k`` of the free decay after a half-sine that started at t = 0:
+    for ``t >= tau`` the response is ``2 Re sum_k C_k e^{p_k t}`` (the second branch of
+    :func:`half_sine_modal_response`: ``C = r F0 a p^n (1 + e^{-p tau}) / (p^2 + a^2)``)."""
+    a = np.pi / duration_s
+    p, r = modal.poles, modal.residues
+    return r * peak_N * a * p**derivative * (1.0 + np.exp(-p * duration_s)) / (p * p + a * a)
+
+
 # --------------------------------------------------------------------------------------------
 # Hit sequences
 # --------------------------------------------------------------------------------------------

@@ -38,6 +38,7 @@ from scipy import signal as _signal
 from rigsim import description as _desc
 from rigsim.errors import ConfigError
 from rigsim.excitation import (HammerSpec, Hit, ModalArrays, Runout, draw_hits,
+                               half_sine_free_decay,
                                half_sine, half_sine_modal_response, unbalance_force_N)
 from rigsim.sensors import ADC, Channel, Sensor, anti_alias, decimation_taps
 
@@ -417,6 +418,8 @@ class RunSim(ABC):
         rig = self._rig
         chans = {c.name: Channel(rig._sensors[c.name], self.sample_rate_Hz, rig._adc)
                  for c in rig._d.channels}
+        for name, ch in chans.items():
+            ch.reset(self._dc_level(name))
         state: dict = {}
         n_frames = -(-self.n_samples // FRAME)
         for f in range(n_frames):
@@ -466,6 +469,10 @@ class RunSim(ABC):
                 stats.add(clean)
             self._truth_cache = self._truth(stats)
         return dict(self._truth_cache)
+
+    def _dc_level(self, name: str) -> float:
+        """The DC level of a channel's physical signal, on which AC couplings have settled."""
+        return 0.0
 
     @abstractmethod
     def _truth(self, stats: _Stats) -> dict:
@@ -545,44 +552,41 @@ class _ImpactRun(RunSim):
         times = (np.arange(n_hits) + 0.1) * interval_s + jitter
         force_range = min(ch.range_max for ch in self.channels if ch.role == "hammer_force")
         self.hits: list[Hit] = draw_hits(rig._hammer, times, rng, force_range_N=force_range)
-        slowest = min((-p.real for m, _, _ in self._responses.values() for p in m.poles),
-                      default=1e3)
-        # 25 time constants of the slowest mode: e^-25 ~ 1e-11 of the peak
-        self._support_samples = int(min(25.0 / max(slowest, 1e-3), interval_s)
-                                    * self.sample_rate_Hz) + 1
+        # no hit's response reaches beyond the next hit's interval
+        self._support_samples = int(interval_s * self.sample_rate_Hz)
         self._cache: dict[int, dict[str, np.ndarray]] = {}
         self._hit_start = np.array([int(math.floor(h.t_s * self.sample_rate_Hz)) - _GUARD
                                     for h in self.hits])
 
     def _render_hit(self, i: int) -> dict[str, np.ndarray]:
-        """Every channel's response to hit i over its support, anti-alias filtered where the
-        pulse is broadband (rendered at OVERSAMPLE fs), exact samples in the free decay."""
+        """Every channel's response to hit i over its support: anti-alias filtered where the
+        pulse is broadband (rendered at OVERSAMPLE fs), the exact free decay after it. A mode's
+        decay is cut where it has fallen below 1e-7 of the channel's largest modal amplitude."""
         hit, fs = self.hits[i], self.sample_rate_Hz
         n0 = int(self._hit_start[i])
         end_pulse = max(p.t_s + p.duration_s for p in hit.pulses)
         n_window = int(math.ceil(end_pulse * fs)) + _GUARD - n0    # samples rendered filtered
-        n_total = max(self._support_samples, n_window + 1)
         half = (len(decimation_taps(OVERSAMPLE)) - 1) // 2
         # oversampled grid covering the window plus the FIR's reach on both sides
-        m = np.arange(-half, n_window * OVERSAMPLE + half)
-        t_fine = (n0 + m / OVERSAMPLE) / fs
-        t_tail = (n0 + np.arange(n_window, n_total)) / fs
+        t_fine = (n0 + np.arange(-half, n_window * OVERSAMPLE + half) / OVERSAMPLE) / fs
+        t_ref = (n0 + n_window) / fs                                # start of the free decay
         out = {}
         for c in self._rig._d.channels:
             if c.measures == "hammer_force":
                 fine = sum(half_sine(t_fine - p.t_s, p.peak_N, p.duration_s) for p in hit.pulses)
-                tail = np.zeros(len(t_tail))
+                tail = np.zeros(0)
             else:
                 model, deriv, gain = self._responses[c.name]
-                if gain == 0.0:
-                    out[c.name] = np.zeros(n_total)
+                if gain == 0.0 or not len(model.poles):
+                    out[c.name] = np.zeros(n_window)
                     continue
                 fine = gain * sum(half_sine_modal_response(t_fine - p.t_s, model, p.peak_N,
                                                            p.duration_s, derivative=deriv)
                                   for p in hit.pulses)
-                tail = gain * sum(half_sine_modal_response(t_tail - p.t_s, model, p.peak_N,
-                                                           p.duration_s, derivative=deriv)
-                                  for p in hit.pulses)
+                coef = gain * sum(half_sine_free_decay(model, p.peak_N, p.duration_s,
+                                                       derivative=deriv)
+                                  * np.exp(model.poles * (t_ref - p.t_s)) for p in hit.pulses)
+                tail = _free_decay(coef, model.poles, fs, self._support_samples)
             filtered = anti_alias(fine, OVERSAMPLE)[half // OVERSAMPLE:][:n_window]
             out[c.name] = np.concatenate([filtered, tail])
         return out
@@ -598,14 +602,16 @@ class _ImpactRun(RunSim):
             if i not in self._cache:
                 self._cache[i] = self._render_hit(i)
             rendered = self._cache[i]
-            n_total = len(next(iter(rendered.values())))
+            n_total = max(len(v) for v in rendered.values())
             if n0 + n_total <= start:
                 del self._cache[i]
                 continue
             a, b = max(start, n0), min(stop, n0 + n_total)
             if a < b:
                 for name, arr in rendered.items():
-                    data[name][a - start:b - start] += arr[a - n0:b - n0]
+                    bb = min(b, n0 + len(arr))
+                    if a < bb:
+                        data[name][a - start:bb - start] += arr[a - n0:bb - n0]
         return data
 
     def _truth(self, stats):
@@ -614,6 +620,23 @@ class _ImpactRun(RunSim):
         t["double_hits"] = [j for j, h in enumerate(self.hits) if h.is_double]
         t["overrange_hits"] = [j for j, h in enumerate(self.hits) if h.is_overrange]
         return t
+
+
+def _free_decay(coef: np.ndarray, poles: np.ndarray, fs: float, max_samples: int) -> np.ndarray:
+    """``2 Re sum_k C_k e^{p_k n / fs}`` for n = 0, 1, ...; each mode until its envelope is below
+    1e-7 of the largest coefficient (at most ``max_samples``)."""
+    mag = np.abs(coef)
+    if not len(coef) or mag.max() == 0:
+        return np.zeros(0)
+    floor = 1e-7 * mag.max()
+    with np.errstate(divide="ignore"):
+        t_end = np.where(mag > floor, np.log(mag / floor) / -poles.real, 0.0)
+    n_k = np.minimum(np.ceil(t_end * fs).astype(np.int64), max_samples)
+    out = np.zeros(int(n_k.max()))
+    for c, p, n in zip(coef, poles, n_k):
+        if n > 0:
+            out[:n] += 2.0 * np.real(c * np.exp(p * np.arange(n) / fs))
+    return out
 
 
 _GUARD = 48   # output samples rendered through the anti-alias filter before and after a pulse
@@ -680,6 +703,9 @@ class _VibrationRun(RunSim):
                 if c.measures.endswith("acceleration") else 0.0)
             self._background[c.name] = (sos, rms / gain) if rms > 0 else None
         self._cycles_per_sample = (self.speed_rpm / 60.0) / fs
+
+    def _dc_level(self, name: str) -> float:
+        return float(np.mean(self._tables[name][:-1]))
 
     def _bearing_lines(self, c, freqs: dict, k_b: float, rng) -> list[tuple[float, complex]]:
         """Lines from the bearings' waviness (cage: ball-size variation, BPFO/BPFI: raceway

@@ -168,9 +168,11 @@ class Channel:
         """(range_min, range_max) in engineering units: what a clipped sample reads."""
         return limits(self.sensor, self.adc)
 
-    def reset(self) -> None:
-        """Forget the AC-coupling state (a new run starts with a settled coupling capacitor)."""
+    def reset(self, settled_dc: float | None = None) -> None:
+        """Forget the AC-coupling state: the next call starts with the coupling settled on
+        ``settled_dc`` (engineering units; None: on the first value it is given)."""
         self._zi = None
+        self._settled_dc = settled_dc
 
     def measure(self, quantity: np.ndarray, noise: np.ndarray | None = None) -> np.ndarray:
         """Engineering units in, engineering units out, through the whole chain of the module."""
@@ -180,9 +182,12 @@ class Channel:
             x = x + self.sensor.noise_rms * noise
         volts = x * s
         if self._sos is not None:
-            if self._zi is None:
-                # the coupling has settled on the first value: no start-up transient
-                self._zi = _signal.sosfilt_zi(self._sos) * volts[0] if len(volts) else None
+            if self._zi is None and len(volts):
+                # the coupling capacitor has settled on the signal's DC level: no start-up
+                # transient (the DC level the caller knows, else the first value)
+                dc = getattr(self, "_settled_dc", None)
+                dc_V = volts[0] if dc is None else dc * s
+                self._zi = _signal.sosfilt_zi(self._sos) * dc_V
             if self._zi is not None:
                 volts, self._zi = _signal.sosfilt(self._sos, volts, zi=self._zi)
         volts = clip(quantise(volts, self.adc.lsb_V), *self._limits_V)

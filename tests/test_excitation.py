@@ -6,9 +6,18 @@ import pytest
 from scipy.integrate import solve_ivp
 
 from rigsim.errors import ConfigError
-from rigsim.excitation import (HammerSpec, ModalArrays, Runout, draw_hits, half_sine,
-                               half_sine_modal_response, half_sine_spectrum, sdof_modal,
-                               unbalance_force_N)
+from rigsim.excitation import (
+    HammerSpec,
+    ModalArrays,
+    Runout,
+    draw_hits,
+    half_sine,
+    half_sine_free_decay,
+    half_sine_modal_response,
+    half_sine_spectrum,
+    sdof_modal,
+    unbalance_force_N,
+)
 
 
 def test_half_sine_spectrum_matches_numerical_transform():
@@ -108,3 +117,15 @@ def test_runout_rms():
     r = Runout((0.5e-6, 0.2e-6), (0.3, 1.1))
     phi = np.linspace(0, 2 * np.pi, 10000, endpoint=False)
     assert np.sqrt(np.mean(r(phi) ** 2)) == pytest.approx(r.rms_m, rel=1e-9)
+
+
+def test_free_decay_coefficients_continue_the_closed_form():
+    model = ModalArrays(np.array([complex(-90, 5000), complex(-250, 7800)]),
+                        np.array([complex(0, -3.7e-4), complex(1e-5, 2e-4)]), 1e-9)
+    tau = 0.4e-3
+    t = np.linspace(1.001 * tau, 0.05, 2000)
+    for n in (0, 2):
+        c = half_sine_free_decay(model, 150.0, tau, derivative=n)
+        direct = half_sine_modal_response(t, model, 150.0, tau, derivative=n)
+        np.testing.assert_allclose(2 * np.real(np.exp(np.outer(t, model.poles)) @ c), direct,
+                                   atol=1e-12 * np.abs(direct).max())

@@ -325,24 +325,24 @@ class Recorder:
 
     # ---- the plan (main thread) ----------------------------------------------------------
     def _set_temperature(self, setpoint_C: float) -> None:
+        self._setpoint_C = setpoint_C
+        self._call(lambda: self._w_session_event("setpoint", value=setpoint_C,
+                                                 note="heater setpoint, degC"))
         accepted = [call_optional(s, "send_setpoint", temperature_C=setpoint_C)
                     for s in self.sources]
         if not any(accepted):
             self._ask(f"set the heater to {setpoint_C:g} C and press Enter", wait=True)
-        self._setpoint_C = setpoint_C
-        self._call(lambda: self._w_session_event("setpoint", value=setpoint_C,
-                                                 note="heater setpoint, degC"))
 
     def _set_speed(self, speed_rpm: float) -> None:
         if self._speed_rpm is not None and self._speed_rpm == speed_rpm:
             return
+        self._speed_rpm = speed_rpm
+        self._call(lambda: self._w_session_event("setpoint", value=speed_rpm,
+                                                 note="spindle speed setpoint, rpm"))
         accepted = [call_optional(s, "send_setpoint", speed_rpm=speed_rpm) for s in self.sources]
         if not any(accepted):
             text = ("stop the spindle" if speed_rpm == 0 else f"run the spindle at {speed_rpm:g} rpm")
             self._ask(f"{text} and press Enter", wait=True)
-        self._speed_rpm = speed_rpm
-        self._call(lambda: self._w_session_event("setpoint", value=speed_rpm,
-                                                 note="spindle speed setpoint, rpm"))
 
     def _soak(self, step: Step, plan: Plan) -> None:
         soak = step.soak

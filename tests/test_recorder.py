@@ -224,11 +224,13 @@ def test_slow_writer_drops_with_gaps_bounded_queue_flat_memory(tmp_path: Path) -
 def test_stop_ends_the_session_with_abort(tmp_path: Path) -> None:
     path = tmp_path / "abort.h5"
     plan = _plan(PLAN.replace("duration_s = 0.5", "duration_s = 500.0"))
-    recorder = Recorder([ProducingSource()], path)
-    timer = threading.Timer(0.5, recorder.stop)
-    timer.start()
+    def stop_in_the_long_run(status) -> None:
+        if status.run_kind == "vibration":
+            threading.Timer(0.2, recorder.stop).start()
+
+    recorder = Recorder([ProducingSource()], path, live=stop_in_the_long_run,
+                        live_interval_s=0.05)
     summary = recorder.record_plan(plan)
-    timer.join()
     assert summary.exit_status == "abort" and summary.reason == "stopped by the operator"
     assert validate(path) == []
     with open_session(path) as s:

@@ -708,8 +708,9 @@ def thrust_equation_angle(total_conformity_distance_m, free_angle_rad, series_co
     return 0.5 * (lo + hi)
 
 
-def _initial_axial(op, ball_count, preload_N):
-    """delta_a at standstill from the thrust equation (K at the free contact angle)."""
+def standstill_axial_displacement(op, ball_count, preload_N):
+    """delta_a (from the centred position) at standstill by the thrust equation, K at the free
+    contact angle: the initial guess of the solver (also used by the benchmark's baseline)."""
     a = op.centre_distance_m[:, 0]
     ar = op.centre_distance_radial_m[:, 0]
     cos0 = np.clip(ar / a, -1.0, 1.0)
@@ -781,7 +782,7 @@ def _solve_rings(op, ball_count, preload_N, radial_load_N, *, mode, target_axial
     step_limit = 0.05 * op.centre_distance_m[:, 0]
     ball_limit = 0.1 * op.outer_gap_m
 
-    axial = _initial_axial(op, ball_count, preload_N)
+    axial = standstill_axial_displacement(op, ball_count, preload_N)
     idle = (preload_N == 0.0) & (radial_load_N == 0.0) & (op.shaft_speed_rad_s[:, 0] > 0.0)
     if np.any(idle):  # no load at speed: the limit of a vanishing preload, inner contacts touching
         axial[idle] = _touching_axial_at_speed(op.take(np.flatnonzero(idle)), cos_psi)[0]

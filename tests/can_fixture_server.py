@@ -15,7 +15,7 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from rig.commands.can import run_server
+from rig.commands.can import fault_injection, run_server
 
 
 @dataclass(frozen=True)
@@ -70,8 +70,7 @@ def main() -> None:
     p.add_argument("--bus-off-duration", type=float, default=0.5)
     a = p.parse_args()
     run_server(RampRig(a.seed), host=a.host, port=a.port, channel=a.channel, duration=a.duration,
-               log=a.log, drop_every=a.drop_every, bus_off_at=a.bus_off_at,
-               bus_off_duration=a.bus_off_duration)
+               log=a.log, faults=fault_injection(a.drop_every, a.bus_off_at, a.bus_off_duration))
 
 
 if __name__ == "__main__":

@@ -12,8 +12,8 @@ from collections import defaultdict
 
 import numpy as np
 import pytest
-
 from can_helpers import FIXTURE_SERVER, frames_in_log, read_log, start_server, stop_process
+
 from daq.sources import open_source
 from rigsim.errors import DriverError
 
@@ -193,8 +193,9 @@ def test_unreachable_server_is_one_clear_line(tmp_path):
 def test_a_busy_port_is_one_clear_line():
     import socket
 
-    from rigsim.gateway import RigBus, SocketcandServer
     from can_fixture_server import RampRig
+
+    from rigsim.gateway import RigBus, SocketcandServer
 
     with socket.socket() as other:  # somebody else listens there
         other.bind(("127.0.0.1", 0))
@@ -203,3 +204,11 @@ def test_a_busy_port_is_one_clear_line():
         with pytest.raises(DriverError) as error:
             SocketcandServer(RigBus(RampRig()), port=busy)
     assert str(error.value) == f"cannot serve socketcand on 127.0.0.1:{busy}: address already in use"
+
+
+def test_serve_can_rejects_a_bad_test_aid_in_one_line(capsys):
+    from rig.cli import main
+
+    assert main(["serve-can", "--drop-every", "1"]) == 2
+    err = capsys.readouterr().err.strip()
+    assert err.startswith("error: drop_every = 1: give 0") and "\n" not in err

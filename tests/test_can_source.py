@@ -181,6 +181,9 @@ def test_frames_lost_from_counter_and_time():
     assert frames_lost(4, 26.1, 0.1, 256) == (260, "")
     lost, how = frames_lost(198, 1.6, 0.1, 256)  # the sender restarted: counter says 198
     assert (lost, how) == (15, "counter restarted; counted from the time gap")
+    assert frames_lost(1, 0.9, 0.1, 256) == (1, "")  # a stalled sender stamps late: counter
+    assert frames_lost(3, 1.6, 0.1, 256, across_reopen=True) == (
+        15, "bus reopened; counted from the time gap")
     assert frames_lost(255, 0.0, 0.1, 256) == (0, "")  # the same frame twice
     assert frames_lost(255, 25.6, 0.1, 256) == (255, "")  # or 255 really lost
 

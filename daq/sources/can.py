@@ -103,23 +103,34 @@ def error_classes(arbitration_id: int) -> str:
     return ", ".join(names) if names else f"class 0x{arbitration_id:X}"
 
 
-def frames_lost(counter_step: int, dt_s: float, cycle_s: float | None, modulus: int) -> tuple[int, str]:
+def frames_lost(counter_step: int, dt_s: float, cycle_s: float | None, modulus: int, *,
+                across_reopen: bool = False) -> tuple[int, str]:
     """Frames lost between two frames of one message, and how it was found.
 
     ``counter_step`` is ``(c1 - c0 - 1) mod modulus``, ``dt_s`` the time between the frames.
-    Frames closer than three cycles: the counter alone counts (a step of ``modulus - 1`` is the
-    same frame twice). Farther apart, whole turns of the counter hidden in ``dt_s`` are added;
-    if the counter then still disagrees with the time by more than max(2 frames, 25 %), the
-    sender restarted (its counter started again) and the time alone counts.
+
+    - Frames closer than three cycles: the counter alone counts (a step of ``modulus - 1`` is
+      the same frame twice).
+    - Farther apart, whole turns of the counter hidden in ``dt_s`` are added. If the counter then
+      claims more frames than the time holds (beyond max(2 frames, 25 %)), the sender restarted
+      and its counter started again: the time counts. If it claims fewer, the sender was late
+      (a stalled gateway stamps late frames late): the counter counts.
+    - Across a reopening of the bus (``across_reopen``) the far end may have restarted without
+      the counter saying so: when the two disagree, the time counts.
     """
     if cycle_s is None or not math.isfinite(dt_s) or dt_s < 3 * cycle_s:
         return (0 if counter_step == modulus - 1 else counter_step), ""
     from_time = max(round(dt_s / cycle_s) - 1, 0)
     turns = max(0, round((from_time - counter_step) / modulus))
     from_counter = counter_step + turns * modulus
-    if abs(from_counter - from_time) <= max(2.0, 0.25 * from_time):
+    tolerance = max(2.0, 0.25 * from_time)
+    if abs(from_counter - from_time) <= tolerance:
         return from_counter, ""
-    return from_time, "counter restarted; counted from the time gap"
+    if across_reopen:
+        return from_time, "bus reopened; counted from the time gap"
+    if from_counter > from_time:
+        return from_time, "counter restarted; counted from the time gap"
+    return from_counter, ""
 
 
 class _Tracked:
@@ -132,6 +143,7 @@ class _Tracked:
         self.cycle_s = message.cycle_time / 1000.0 if message.cycle_time else None
         self.last_counter: int | None = None
         self.last_t_s = math.nan
+        self.across_reopen = False  # the next frame is the first since the bus was reopened
 
 
 class CanSource(BaseSource):
@@ -377,6 +389,8 @@ class CanSource(BaseSource):
         self._n_reopened += 1
         self._last_rx = time.monotonic()  # the silence clock starts again with the new bus
         self._bus_offset_s = None  # a reopened device may have restarted its clock
+        for tracked in self._tracked.values():
+            tracked.across_reopen = True
 
     def _end_outage(self, out: SourceOutput) -> None:
         silent_s = time.monotonic() - self._outage_from
@@ -453,6 +467,7 @@ class CanSource(BaseSource):
     def _count_gaps(self, tracked: _Tracked, t_s: np.ndarray, counter_values: np.ndarray,
                     out: SourceOutput) -> None:
         counters = counter_values.astype(np.int64)
+        first_across_reopen = tracked.across_reopen and tracked.last_counter is not None
         if tracked.last_counter is None:
             previous_c = counters[:-1]
             previous_t = t_s[:-1]
@@ -469,7 +484,8 @@ class CanSource(BaseSource):
             suspicious |= dt > (tracked.modulus - 0.5) * tracked.cycle_s
         for i in np.flatnonzero(suspicious):
             lost, how = frames_lost(int(step[i]), float(dt[i]),
-                                    tracked.cycle_s if time_trusted else None, tracked.modulus)
+                                    tracked.cycle_s if time_trusted else None, tracked.modulus,
+                                    across_reopen=first_across_reopen and i == 0)
             if lost <= 0:
                 continue
             note = how or f"counter {previous_c[i]} -> {current_c[i]}"
@@ -478,6 +494,7 @@ class CanSource(BaseSource):
                                           note=f"{lost} frames lost ({note})"[:_NOTE_CHARS]))
         tracked.last_counter = int(counters[-1])
         tracked.last_t_s = float(t_s[-1])
+        tracked.across_reopen = False
 
     # ---- commands -----------------------------------------------------------------------------
     def send_setpoint(self, *, temperature_C: float | None = None,

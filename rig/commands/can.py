@@ -41,27 +41,34 @@ def register(app: typer.Typer) -> None:
         """
         from rigsim.errors import DriverError
 
+        faults = fault_injection(drop_every, bus_off_at, bus_off_duration)  # before the rig: cheap
         try:
             from rigsim.rig import Rig
         except ImportError as exc:
             raise DriverError(f"the software rig (rigsim.rig) is not available: {exc}") from None
         rig = Rig.from_file(None if rig_path is None else str(rig_path), seed=seed)
         run_server(rig, host=host, port=port, channel=channel, dbc=dbc, time_scale=time_scale,
-                   duration=duration, log=log, drop_every=drop_every, bus_off_at=bus_off_at,
-                   bus_off_duration=bus_off_duration)
+                   duration=duration, log=log, faults=faults)
+
+
+def fault_injection(drop_every: int = 0, bus_off_at: float | None = None,
+                    bus_off_duration: float = 0.5):
+    """The test aids of ``rig serve-can`` as :class:`rigsim.gateway.Faults` (ConfigError when bad)."""
+    from rigsim.gateway import Faults
+
+    return Faults(drop_every=drop_every,
+                  bus_off_at_s=math.nan if bus_off_at is None else bus_off_at,
+                  bus_off_duration_s=bus_off_duration)
 
 
 def run_server(provider, *, host: str, port: int, channel: str, dbc: Path | None = None,
                time_scale: float = 1.0, duration: float | None = None, log: Path | None = None,
-               drop_every: int = 0, bus_off_at: float | None = None,
-               bus_off_duration: float = 0.5) -> None:
+               faults=None) -> None:
     """Serve ``provider``'s slow channels until ``duration`` ends, Ctrl-C or SIGTERM."""
     from rig.console import console
     from rigsim.gateway import Faults, RigBus, SocketcandServer
 
-    faults = Faults(drop_every=drop_every,
-                    bus_off_at_s=math.nan if bus_off_at is None else bus_off_at,
-                    bus_off_duration_s=bus_off_duration)
+    faults = Faults() if faults is None else faults
     rig_bus = RigBus(provider, dbc, time_scale=time_scale)
     stop = {"requested": False}
 

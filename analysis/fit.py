@@ -187,7 +187,8 @@ class ModelFit:
 
     @property
     def values(self) -> dict[str, float]:
-        return {p.name: p.value for p in self.parameters}
+        """Every value the predictor takes: the parameters and the explanation's constants."""
+        return {**self._explanation.fixed, **{p.name: p.value for p in self.parameters}}
 
     @property
     def reduced_chi2(self) -> float | None:
@@ -762,8 +763,9 @@ def rig_model(description) -> RigModel:
     from rigsim.rotor import Shaft
 
     if isinstance(description, dict):
-        # rigsim.Rig.description adds the file name and the seed to the rig file's content
-        content = {k: v for k, v in description.items() if k not in ("file", "seed")}
+        # a rig file's top level holds only tables and arrays of tables; Rig.description and the
+        # sim source add scalars beside them (file name, seed, source)
+        content = {k: v for k, v in description.items() if isinstance(v, (dict, list))}
         description = rig_description.parse(content, "session rig attribute")
     elif not isinstance(description, rig_description.RigDescription):
         description = rig_description.load(description)

@@ -1033,14 +1033,15 @@ def bearing_model_view(bearing: str, preload_N: float, speeds_rpm: Sequence[floa
     return BearingModelView(caption, figure, shown, warnings)
 
 
-def gather(source: str | Path, *, rig: str | Path | None = None,
+def gather(source: str | Path, *, rig: str | Path | None = None, session_result=None,
            progress: ProgressCallback | None = None) -> ReportInputs:
     """Everything the report needs from a session file or a result JSON (and a rig file).
 
     A session is analysed with ``analysis.session.analyze_session``; a result JSON is read, and
     when the session it names is found beside it, that session is analysed again for the arrays
-    the JSON does not carry (hit times, FRFs, spectra). The rig description comes from ``rig``,
-    else from the session; the fit needs it.
+    the JSON does not carry (hit times, FRFs, spectra). ``session_result``: the session's
+    analysis when the caller has it already (it is not repeated). The rig description comes from
+    ``rig``, else from the session; the fit needs it.
     """
     from analysis.fit import StiffnessData, fit_stiffness_trend, rig_model
     from analysis.session import AnalysisSettings, analyze_session
@@ -1049,7 +1050,6 @@ def gather(source: str | Path, *, rig: str | Path | None = None,
     report = progress or (lambda fraction, message: None)
     warnings: list[str] = []
     session_path: Path | None = None
-    session_result = None
     settings = AnalysisSettings()
     if source.suffix.lower() == ".json":
         result = load_result(source)
@@ -1069,12 +1069,12 @@ def gather(source: str | Path, *, rig: str | Path | None = None,
     else:
         session_path = source
         result = None
-    if session_path is not None:
+    if session_path is not None and session_result is None:
         report(0.0, f"analysing {session_path.name}")
         session_result = analyze_session(
             session_path, settings, callback=lambda f, m: report(0.6 * f, m))
-        if result is None:
-            result = session_result.to_dict()
+    if result is None:
+        result = session_result.to_dict()
     report(0.6, "reading the session")
     info = session_info(session_path) if session_path is not None else None
     impact, spectra = (details_from_session_result(session_result) if session_result is not None

@@ -61,6 +61,70 @@ def register(app: typer.Typer) -> None:
             console.print(f"note: {warning}", markup=False, highlight=False)
 
 
+    @app.command("demo")
+    def demo(
+        outdir: Path = typer.Argument(Path("rig-demo"), help="Folder for the session, the result "
+                                      "and the report (created; the demo's files are replaced)."),
+        plan: str = typer.Option("paper", "--plan", help="A shipped plan (paper, paper-fine, "
+                                 "quick) or a plan file."),
+        rig: Path | None = typer.Option(None, "--rig", help="Rig file (default: the default rig)."),
+        seed: int = typer.Option(0, "--seed", help="Seed of the software rig."),
+        pdf: bool = typer.Option(False, "--pdf", help="Also write report.pdf."),
+    ) -> None:
+        """Simulate the paper's campaign on the software rig, analyse it, fit it, write the report."""
+        from rig.console import console, progress_callback
+
+        started = time.perf_counter()
+        paths = _demo(outdir, plan, rig, seed, pdf, progress_callback)
+        elapsed = time.perf_counter() - started
+        for label, path in paths.items():
+            console.print(f"{label}: {path}", markup=False, highlight=False)
+        console.print(f"demo done in {elapsed:.0f} s; open {paths['report']} in a browser",
+                      markup=False, highlight=False)
+
+
+def _demo(outdir: Path, plan_name: str, rig: Path | None, seed: int, pdf: bool,
+          progress_callback) -> dict[str, Path]:
+    """The demo's three stages through the project's own library entry points."""
+    from analysis import report as reporting
+    from analysis.session import analyze_session, write_json
+    from daq.plan import load_plan, shipped_plan_path
+    from daq.recorder import Recorder
+    from daq.sources import open_source
+
+    plan_path = Path(plan_name)
+    plan = load_plan(plan_path if plan_path.suffix == ".toml" else shipped_plan_path(plan_name))
+    try:
+        outdir.mkdir(parents=True, exist_ok=True)
+    except OSError as exc:
+        raise ConfigError(f"{outdir}: cannot create the demo folder ({exc.strerror})") from None
+    session = outdir / "session.h5"
+    result_path = outdir / "result.json"
+    report_path = outdir / "report.html"
+    source = open_source("sim", rig_path=None if rig is None else str(rig), seed=seed)
+    description = source.description()
+    with progress_callback(f"acquire ({plan.name})") as callback:
+        recorder = Recorder([source], session, overwrite=True, rig_description=description,
+                            bearing=description.get("rig", {}).get("bearing"), progress=callback)
+        summary = recorder.record_plan(plan)
+    if summary.exit_status != "success":
+        raise ConfigError(f"the simulated acquisition ended with {summary.exit_status}: "
+                          f"{summary.reason}")
+    with progress_callback("analyze") as callback:
+        analysed = analyze_session(session, callback=callback)
+    write_json(analysed, result_path)
+    with progress_callback("fit") as callback:
+        inputs = reporting.gather(session, session_result=analysed, progress=callback)
+    with progress_callback("report") as callback:
+        built = reporting.build_report(inputs, progress=lambda f, m: callback(0.3 * f, m))
+        reporting.write_html(built, report_path, progress=lambda f, m: callback(0.3 + 0.7 * f, m))
+    paths = {"session": session, "result": result_path, "report": report_path}
+    if pdf:
+        with progress_callback("pdf") as callback:
+            paths["pdf"] = reporting.write_pdf(built, outdir / "report.pdf", progress=callback)
+    return paths
+
+
 def _write_report(source: Path, out: Path, pdf: Path | None, rig: Path | None,
                   progress_callback) -> list[Path]:
     from analysis import report as reporting

@@ -216,6 +216,7 @@ class Recorder:
         self._inflight: list[int | None] = []
         self._readers_stop = threading.Event()
         self._summary = RecordingSummary(self.path, "success", "")
+        self.closing = False  # True once the session is being closed (signals are ignored then)
 
     # ---- the public surface --------------------------------------------------------------
     def stop(self, exit_status: str = "abort", reason: str = "stopped by the operator") -> None:
@@ -228,6 +229,7 @@ class Recorder:
 
     def record_plan(self, plan: Plan) -> RecordingSummary:
         """Run the whole campaign: per step the setpoint, the soak, then the step's runs."""
+        self._check_plan(plan)
         with self._session(plan.to_dict(), n_units=len(plan.steps) + plan.n_runs()):
             for step in plan.steps:
                 self._set_speed(0.0)  # the rig soaks at standstill
@@ -249,6 +251,17 @@ class Recorder:
                                lambda run: self._elapsed(run) >= duration_s,
                                lambda run: min(self._elapsed(run) / duration_s, 1.0))
         return self._summary
+
+    def _check_plan(self, plan: Plan) -> None:
+        roles = {c.role for c in self._channels.values() if c.kind == SIGNAL}
+        kinds = {run.kind for step in plan.steps for run in step.runs}
+        if "impact" in kinds and "hammer_force" not in roles:
+            raise ConfigError(f"{plan.source}: the plan has impact runs but the source has no "
+                              "hammer_force channel")
+        if kinds and not roles:
+            raise ConfigError(f"{plan.source}: the plan has {' and '.join(sorted(kinds))} runs "
+                              "but the source has no fast (signal) channel; record it with "
+                              "--duration, or add a DAQ source")
 
     # ---- session lifecycle (main thread) ---------------------------------------------------
     def _session(self, plan_dict: dict, n_units: int):
@@ -305,6 +318,7 @@ class Recorder:
 
     def _close(self, exit_status: str, reason: str) -> None:
         """Stop the sources and readers, write what is queued, end the run, close the file."""
+        self.closing = True
         for source in self.sources:
             _quietly(lambda s=source: call_optional(s, "end_run"))
         self._readers_stop.set()

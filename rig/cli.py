@@ -30,6 +30,8 @@ _COMMAND_MODULES: tuple[str, ...] = (
     "rig.commands.can",
     "rig.commands.analyze",
     "rig.commands.report",
+    "rig.commands.acquire",
+    "rig.commands.session",
 )
 
 app = typer.Typer(

@@ -278,6 +278,8 @@ def parse(data: dict, path: str = "<rig>") -> RigDescription:
     for key, dflt in (("peak_spread", 0.15), ("double_hit_probability", 0.08),
                       ("overrange_probability", 0.03), ("head_mass_kg", 0.16)):
         hammer[key] = h.number(key, dflt, minimum=0.0)
+    from rigsim.excitation import HammerSpec
+    HammerSpec(**hammer)
 
     r = _Table(data["running"], "running",
                {"balance_grade_mm_per_s", "unbalance_z_m", "gravity_m_per_s2", "probe_z_m",
@@ -327,6 +329,11 @@ def parse(data: dict, path: str = "<rig>") -> RigDescription:
     thermal = data["thermal"]
     if not isinstance(thermal, dict):
         raise ConfigError("thermal: a table is needed")
+    from rigsim.thermal import ThermalSystem
+    nodes = ThermalSystem.from_dict(thermal, "thermal").network.nodes
+    for node in ("front_bearing", "rear_bearing"):
+        if node not in nodes:
+            raise ConfigError(f"thermal.nodes.{node}: missing value (the bearing temperatures)")
     del top
     return RigDescription(
         name=rig.string("name"), path=path, bearing=bearing, shaft=shaft, supports=supports,

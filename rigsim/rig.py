@@ -36,7 +36,7 @@ import numpy as np
 from scipy import signal as _signal
 
 from rigsim import description as _desc
-from rigsim.errors import ConfigError
+from rigsim.errors import ConfigError, RigError
 from rigsim.excitation import (HammerSpec, Hit, ModalArrays, Runout, draw_hits,
                                half_sine_free_decay,
                                half_sine, half_sine_modal_response, unbalance_force_N)
@@ -220,9 +220,6 @@ class Rig:
         self.seed = int(seed)
         self._physics = _Physics(description)
         self._thermal = ThermalSystem.from_dict(description.thermal, "thermal")
-        for node in ("front_bearing", "rear_bearing"):
-            if node not in self._thermal.network.nodes:
-                raise ConfigError(f"thermal.nodes.{node}: missing (the bearing temperatures)")
         self._adc = ADC(bits=description.adc_bits, full_scale_V=description.adc_full_scale_V)
         self._sensors = {c.name: Sensor(model=c.sensor or c.name,
                                         unit=_desc.FAST_QUANTITIES[c.measures],
@@ -240,7 +237,11 @@ class Rig:
     @classmethod
     def from_file(cls, path: str | Path | None = None, *, seed: int = 0) -> Rig:
         """The rig of a rig file (None: rigsim/rigs/default.toml)."""
-        return cls(_desc.load(path), seed=seed)
+        d = _desc.load(path)
+        try:
+            return cls(d, seed=seed)
+        except RigError as exc:
+            raise type(exc)(f"{d.path}: {exc}") from None
 
     # description and channels ------------------------------------------------------------
     @property

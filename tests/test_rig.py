@@ -131,7 +131,8 @@ def _h1_static_stiffness(force, disp, fs, record_s, f_lo=20.0, f_hi=300.0):
 def test_closed_loop_hammer_static_stiffness_within_2_percent(rig):
     run = rig.impact_run(8, 0.5)
     blocks = list(run.blocks(8192))
-    k = _h1_static_stiffness(_concat(blocks, "force"), _concat(blocks, "disp_nose_x"), FS, 0.5)
+    # analysed records of 0.4 s: the next hit (0.5 s later, +-2 % jitter) stays out of them
+    k = _h1_static_stiffness(_concat(blocks, "force"), _concat(blocks, "disp_nose_x"), FS, 0.4)
     truth = run.truth()["static_stiffness_N_per_m"]
     assert k == pytest.approx(truth, rel=0.02)
 

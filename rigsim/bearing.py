@@ -776,7 +776,6 @@ def _solve_rings(op, ball_count, preload_N, radial_load_N, *, mode, target_axial
     """
     cos_psi = _azimuth_cosines(ball_count)
     scale = np.maximum(np.maximum(preload_N, np.abs(radial_load_N)), 1.0)
-    f_tol = (_FORCE_TOLERANCE * scale / ball_count)[:, None]
     x_tol = _STEP_TOLERANCE * op.centre_distance_m
     a_tol = _STEP_TOLERANCE * op.centre_distance_m[:, 0]
     step_limit = 0.05 * op.centre_distance_m[:, 0]
@@ -846,13 +845,18 @@ def _solve_rings(op, ball_count, preload_N, radial_load_N, *, mode, target_axial
         size = np.hypot(dx[..., 0], dx[..., 1])
         shrink = np.where(size > ball_limit, ball_limit / np.maximum(size, 1e-300), 1.0)
         dx1, dx2 = dx[..., 0] * shrink, dx[..., 1] * shrink
+        # forces are judged against the largest force on any ball of the point (rounding level)
+        load = np.max(np.maximum(np.maximum(c.load_inner, c.load_outer), c.centrifugal), axis=1)
+        force_scale = np.maximum(scale / ball_count, load)
+        f_tol = _FORCE_TOLERANCE * force_scale[:, None]
         balls_ok = np.all((np.abs(e1) <= f_tol) & (np.abs(e2) <= f_tol)
                           & (np.hypot(dx1, dx2) <= x_tol), axis=1)
-        ring_ok = (np.abs(res_r) <= 1e-10 * scale) & (np.abs(da) <= a_tol) & (np.abs(dr) <= a_tol)
+        ring_scale = np.maximum(scale, force_scale * ball_count)
+        ring_ok = (np.abs(res_r) <= 1e-10 * ring_scale) & (np.abs(da) <= a_tol) & (np.abs(dr) <= a_tol)
         if mode == "rigid":
             ring_ok &= np.abs(res_a) <= a_tol
         else:  # a stiff preload spring turns the rounding of the position into force
-            ring_ok &= np.abs(res_a) <= 1e-10 * scale + spring_rate * a_tol
+            ring_ok &= np.abs(res_a) <= 1e-10 * ring_scale + spring_rate * a_tol
         converged = balls_ok & ring_ok
         x1, x2 = x1 + dx1, x2 + dx2
         axial, radial = axial + da, radial + dr
@@ -968,12 +972,12 @@ _BLOCK_POINTS = 1024   # operating points solved together (large arrays fall out
 
 
 def _solve_block(geom, z, mode, spring_rate, options, stiffness_step, speed, dT, preload, radial,
-                 offset, dTi, dTo) -> dict:
+                 offset, dTi, dTo, ref_speed) -> dict:
     """One block of operating points (1-D arrays): reference, equilibrium, stiffness."""
     target = np.zeros_like(speed)
     ref_ok = np.ones(speed.shape, dtype=bool)
     if mode != "spring":
-        op_ref = operating_points(geom, speed, 0.0 * dT, 0.0 * dTi, 0.0 * dTo, **options)
+        op_ref = operating_points(geom, ref_speed, 0.0 * dT, 0.0 * dTi, 0.0 * dTo, **options)
         ref = _solve_rings(op_ref, z, preload, radial, mode="spring", target_axial_m=target,
                            spring_rate=0.0)
         target, ref_ok = ref.axial_m + offset, ref.converged
@@ -1003,7 +1007,8 @@ def _solve_block(geom, z, mode, spring_rate, options, stiffness_step, speed, dT,
 
 def solve(geom: BearingGeometry, *, speed_rpm, delta_T_C=0.0, preload_N=300.0, mode: str = "spring",
           radial_load_N=0.0, axial_offset_m=0.0, spring_rate_N_per_m=None,
-          inner_ring_delta_T_C=0.0, outer_ring_delta_T_C=0.0, control: str = "outer",
+          inner_ring_delta_T_C=0.0, outer_ring_delta_T_C=0.0, reference_speed_rpm=None,
+          control: str = "outer",
           hertz_method: str = "exact", curvature_angle: str = "contact",
           stiffness_step: float = 1e-3, strict: bool = False,
           callback: Callable[[float, str], None] | None = None) -> BearingState:
@@ -1022,6 +1027,10 @@ def solve(geom: BearingGeometry, *, speed_rpm, delta_T_C=0.0, preload_N=300.0, m
         constant force (spring mode).
     inner_ring_delta_T_C, outer_ring_delta_T_C : temperature rise of the rings (default 0: the
         paper's assumption, only the balls grow).
+    reference_speed_rpm : speed of the reference state in rigid/elastic mode; None (default) = the
+        same speed as the operating point; 0 = the rings stay where they were set at standstill
+        (assembly). It matters for a light preload: at speed and zero axial force the balls roll
+        to the bottom of the outer groove and the inner ring can come tens of um closer.
     control : ``outer`` (outer-raceway control, default) or ``inner``.
     hertz_method : ``exact`` elliptic integrals or ``hamrock-brewe``.
     curvature_angle : ``contact`` (race curvature in the rolling direction at the actual contact
@@ -1034,9 +1043,9 @@ def solve(geom: BearingGeometry, *, speed_rpm, delta_T_C=0.0, preload_N=300.0, m
     if mode not in PRELOAD_MODES:
         raise ConfigError(f"unknown preload mode {mode!r}; use one of {', '.join(PRELOAD_MODES)}")
     names = ("speed_rpm", "delta_T_C", "preload_N", "radial_load_N", "axial_offset_m",
-             "inner_ring_delta_T_C", "outer_ring_delta_T_C")
+             "inner_ring_delta_T_C", "outer_ring_delta_T_C", "reference_speed_rpm")
     raw = (speed_rpm, delta_T_C, preload_N, radial_load_N, axial_offset_m, inner_ring_delta_T_C,
-           outer_ring_delta_T_C)
+           outer_ring_delta_T_C, speed_rpm if reference_speed_rpm is None else reference_speed_rpm)
     arrays = []
     for name, value in zip(names, raw):
         try:
@@ -1046,8 +1055,8 @@ def solve(geom: BearingGeometry, *, speed_rpm, delta_T_C=0.0, preload_N=300.0, m
         if not np.all(np.isfinite(arr)):
             raise ConfigError(f"{name} = {value!r} must be finite")
         arrays.append(arr)
-    for name, arr in zip(names[:4], arrays[:4]):
-        if name != "delta_T_C" and np.any(arr < 0.0):
+    for name, arr in zip(names, arrays):
+        if name in ("speed_rpm", "preload_N", "radial_load_N", "reference_speed_rpm") and np.any(arr < 0.0):
             raise ConfigError(f"{name} = {arr[arr < 0.0].flat[0]:g} must be >= 0")
     spring_rate = 0.0
     if mode == "elastic":
@@ -1063,7 +1072,7 @@ def solve(geom: BearingGeometry, *, speed_rpm, delta_T_C=0.0, preload_N=300.0, m
         raise ConfigError("the operating-point arrays do not broadcast: "
                           + ", ".join(f"{n} {a.shape}" for n, a in zip(names, arrays)))
     shape = arrays[0].shape
-    speed, dT, preload, radial, offset, dTi, dTo = (a.ravel() for a in arrays)
+    speed, dT, preload, radial, offset, dTi, dTo, ref_speed = (a.ravel() for a in arrays)
     report = callback or (lambda fraction, message: None)
     options = dict(control=control, hertz_method=hertz_method, curvature_angle=curvature_angle)
     z = geom.ball_count
@@ -1074,7 +1083,7 @@ def solve(geom: BearingGeometry, *, speed_rpm, delta_T_C=0.0, preload_N=300.0, m
         part = slice(first, min(first + _BLOCK_POINTS, n))
         blocks.append(_solve_block(geom, z, mode, spring_rate, options, stiffness_step,
                                    speed[part], dT[part], preload[part], radial[part], offset[part],
-                                   dTi[part], dTo[part]))
+                                   dTi[part], dTo[part], ref_speed[part]))
         report(part.stop / n, f"{part.stop} of {n} operating points")
     joined = {key: np.concatenate([b[key] for b in blocks]) for key in blocks[0]}
     converged = joined["converged"]

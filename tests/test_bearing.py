@@ -15,8 +15,15 @@ from scipy.optimize import brentq
 from scipy.special import ellipe, ellipk
 
 from rigsim import bearing, hertz
-from rigsim.bearing import (BearingGeometry, ConvergenceWarning, ball_kinematics, defect_frequencies,
-                            pair_stiffness, preset, solve)
+from rigsim.bearing import (
+    BearingGeometry,
+    ConvergenceWarning,
+    ball_kinematics,
+    defect_frequencies,
+    pair_stiffness,
+    preset,
+    solve,
+)
 from rigsim.errors import ConfigError, ConvergenceError
 
 B7007C = preset("B7007C")
@@ -77,7 +84,7 @@ def test_thrust_equation_at_standstill(load):
     g = B7007C
     z, a, b0 = g.ball_count, g.curvature_centre_distance_m, g.free_contact_angle_rad
     k = _series_constant_at_free_angle(g)
-    thrust = lambda b: z * k * a**1.5 * math.sin(b) * (math.cos(b0) / math.cos(b) - 1.0) ** 1.5  # noqa: E731
+    thrust = lambda b: z * k * a**1.5 * math.sin(b) * (math.cos(b0) / math.cos(b) - 1.0) ** 1.5
     beta = brentq(lambda b: thrust(b) - load, b0 + 1e-12, 1.2, xtol=1e-15)
     s = solve(g, speed_rpm=0.0, preload_N=load, curvature_angle="free")
     assert s.converged
@@ -307,6 +314,19 @@ def test_zero_preload_with_interference_at_speed():
     assert s.preload_N[0] == pytest.approx(0.0, abs=1e-6)
     assert 0.0 < s.preload_N[1] < s.preload_N[2]
     assert s.axial_stiffness_N_per_m[0] == pytest.approx(0.0, abs=1.0)
+
+
+def test_rings_set_at_standstill_wedge_the_balls_at_speed():
+    """Zero preload set at standstill, rigid mounting, then speed: the centrifugal force wedges each
+    ball between the races (it cannot reach the outer-groove bottom), a preload appears; the spring
+    mode at that force puts the ring at the same place (the two modes agree)."""
+    rigid = solve(B7007C, speed_rpm=np.array([0.0, 5000.0, 10000.0]), preload_N=0.0, mode="rigid",
+                  reference_speed_rpm=0.0)
+    assert rigid.preload_N[0] == pytest.approx(0.0, abs=1e-9)
+    assert 0.0 < rigid.preload_N[1] < rigid.preload_N[2]
+    assert np.all(rigid.axial_displacement_m == pytest.approx(0.0, abs=1e-15))
+    spring = solve(B7007C, speed_rpm=np.array([5000.0, 10000.0]), preload_N=rigid.preload_N[1:])
+    assert spring.axial_displacement_m == pytest.approx(rigid.axial_displacement_m[1:], abs=1e-12)
 
 
 # -- the solver ------------------------------------------------------------------------------

@@ -35,6 +35,9 @@ def register(app: typer.Typer) -> None:
         radial_load: float = typer.Option(0.0, "--radial-load", help="Radial load on the inner ring, N."),
         axial_offset: float = typer.Option(
             0.0, "--axial-offset", help="Axial approach imposed from outside (thermal interference), m."),
+        reference_speed: float = typer.Option(
+            None, "--reference-speed",
+            help="Speed of the reference state in rigid/elastic mode, rpm (default: each speed; 0: set at standstill)."),
         speed: str = typer.Option("5000,10000", "--speed", help="Shaft speeds, rpm, comma-separated."),
         delta_t: str = typer.Option("0,10,20,30,40", "--delta-t", help="Ball temperature rises, K, comma-separated."),
         ball_expansion: float = typer.Option(None, "--ball-expansion", help="Ball expansion coefficient, 1/K."),
@@ -65,7 +68,7 @@ def register(app: typer.Typer) -> None:
             warnings.simplefilter("always", ConvergenceWarning)
             state = solve(geom, speed_rpm=speeds[:, None], delta_T_C=rises[None, :], preload_N=preload,
                           mode=mode, spring_rate_N_per_m=spring_rate, radial_load_N=radial_load,
-                          axial_offset_m=axial_offset)
+                          axial_offset_m=axial_offset, reference_speed_rpm=reference_speed)
         for warning in caught:
             err_console.print(f"warning: {warning.message}")
 

@@ -10,8 +10,9 @@ Conventions
 -----------
 - Mean and RMS by Chan's pairwise merge of (count, mean, sum of squared deviations) per chunk:
   exact mean removal in one pass, no cancellation (Chan, Golub, LeVeque, Am. Stat. 37 (1983) 242).
-- Welch PSD as ``scipy.signal.welch`` (Hann, 50 % overlap, constant detrend per segment,
-  ``density`` scaling, one-sided), in unit^2/Hz; segments run across chunk boundaries.
+- Welch PSD as ``scipy.signal.welch`` (Hann, 50 % overlap -- none for records of 256 segments or
+  more --, constant detrend per segment, ``density`` scaling, one-sided), in unit^2/Hz; segments
+  run across chunk boundaries.
 - Velocity RMS: ``v_rms^2 = sum G_aa(f) / (2 pi f)^2 df`` over the bins inside the band
   (ISO 20816-1:2016, 10-1000 Hz for machines above 600 rpm).
 - 1x: amplitude ``sqrt(2 sum G df)`` over +-3 bins around ``speed_rpm / 60`` (robust to a small
@@ -39,23 +40,30 @@ def _dot(a: np.ndarray, b: np.ndarray) -> float:
 
 @dataclass
 class RunningMoments:
-    """Count, mean, sum of squared deviations, minimum and maximum of a stream (float64)."""
+    """Count, mean, sum of squared deviations, minimum and maximum of a stream (float64).
+
+    Each chunk is taken relative to a reference (the stream's first sample), so that its sums
+    of ``d = x - reference`` carry no large offset, then merged by Chan's formula.
+    """
 
     n: int = 0
     mean: float = 0.0
     m2: float = 0.0
     minimum: float = np.inf
     maximum: float = -np.inf
+    reference: float | None = None
 
-    def update(self, x: np.ndarray) -> None:
-        """Merge a chunk (any float dtype; accumulated in float64)."""
+    def update(self, x: np.ndarray) -> np.ndarray:
+        """Merge a chunk (any float dtype); returns ``x - reference`` in float64 for reuse."""
         if x.size == 0:
-            return
-        x64 = np.asarray(x, dtype=np.float64)
-        n_b = x64.size
-        mean_b = float(x64.sum()) / n_b
-        d = x64 - mean_b
-        m2_b = float(_dot(d, d))
+            return np.zeros(0)
+        if self.reference is None:
+            self.reference = float(x[0])
+        d = np.subtract(x, self.reference, dtype=np.float64)
+        n_b = d.size
+        s1 = float(d.sum())
+        m2_b = max(_dot(d, d) - s1 * s1 / n_b, 0.0)
+        mean_b = self.reference + s1 / n_b
         n = self.n + n_b
         delta = mean_b - self.mean
         self.mean += delta * n_b / n
@@ -63,6 +71,7 @@ class RunningMoments:
         self.n = n
         self.minimum = min(self.minimum, float(x.min()))
         self.maximum = max(self.maximum, float(x.max()))
+        return d
 
     @property
     def rms(self) -> float:
@@ -75,24 +84,27 @@ class RunningMoments:
 
 
 class WelchAccumulator:
-    """``scipy.signal.welch`` (Hann, 50 % overlap, constant detrend, density) fed chunk by chunk.
+    """``scipy.signal.welch`` (periodic Hann, constant detrend, density, one-sided) fed chunk by
+    chunk, with 50 % overlap or none.
 
     Speed without a change of result: a float32 record is transformed in single precision (the
     power is summed in float64), and the per-segment mean is removed in the frequency domain --
-    ``FFT(w (x - m)) = FFT(w x) - m FFT(w)``, where the periodic Hann window's transform has three
-    nonzero bins -- from segment sums built out of half-segment sums (one pass, not two).
+    ``FFT(w (x - m)) = FFT(w x) - m FFT(w)``, where the periodic Hann window's transform has two
+    nonzero bins of the one-sided spectrum -- from sums over half segments (one pass, not two).
     """
 
-    def __init__(self, sample_rate_Hz: float, nperseg: int) -> None:
+    def __init__(self, sample_rate_Hz: float, nperseg: int, overlap: float = 0.5) -> None:
         self.sample_rate_Hz = float(sample_rate_Hz)
         self.nperseg = int(nperseg)
         if self.nperseg % 2:
             raise AnalysisError(f"Welch segment length {nperseg} must be even")
-        self.step = self.nperseg // 2
+        if overlap not in (0.0, 0.5):
+            raise AnalysisError(f"Welch overlap {overlap}: use 0 or 0.5")
+        self.step = self.nperseg // 2 if overlap else self.nperseg
         self.window = _hann(self.nperseg)
         window_spectrum = np.fft.rfft(self.window)
-        self._mean_bins = np.flatnonzero(np.abs(window_spectrum) > 1e-9 * abs(window_spectrum[0]))
-        self._mean_spectrum = window_spectrum[self._mean_bins]
+        significant = np.flatnonzero(np.abs(window_spectrum) > 1e-9 * abs(window_spectrum[0]))
+        self._mean_spectrum = window_spectrum[:significant.max() + 1]
         self._tail = np.zeros(0)
         self._power = np.zeros(self.nperseg // 2 + 1)
         self.n_segments = 0
@@ -100,21 +112,26 @@ class WelchAccumulator:
     def update(self, x: np.ndarray) -> None:
         x = np.asarray(x)
         dtype = np.float32 if x.dtype == np.float32 else np.float64
-        data = np.concatenate((self._tail.astype(dtype, copy=False), x.astype(dtype, copy=False)))
-        if data.size < self.nperseg:
+        data = x.astype(dtype, copy=False) if self._tail.size == 0 else np.concatenate(
+            (self._tail.astype(dtype, copy=False), x.astype(dtype, copy=False)))
+        N, step = self.nperseg, self.step
+        if data.size < N:
             self._tail = data
             return
-        n_seg = (data.size - self.nperseg) // self.step + 1
-        halves = data[:(n_seg + 1) * self.step].reshape(n_seg + 1, self.step).sum(
-            axis=1, dtype=np.float64)
-        seg_mean = (halves[:-1] + halves[1:]) / self.nperseg
-        segments = np.lib.stride_tricks.sliding_window_view(data, self.nperseg)[::self.step][:n_seg]
-        windowed = segments * self.window.astype(dtype)
-        spectra = scipy.fft.rfft(windowed, axis=1, overwrite_x=True)
-        spectra[:, self._mean_bins] -= (seg_mean[:, None] * self._mean_spectrum).astype(spectra.dtype)
+        n_seg = (data.size - N) // step + 1
+        pieces = data[:(n_seg - 1) * step + N].reshape(-1, step).sum(axis=1, dtype=np.float64)
+        if step == N:
+            seg_mean = pieces / N
+            segments = data[:n_seg * N].reshape(n_seg, N)
+        else:
+            seg_mean = (pieces[:-1] + pieces[1:]) / N
+            segments = np.lib.stride_tricks.sliding_window_view(data, N)[::step][:n_seg]
+        spectra = scipy.fft.rfft(segments * self.window.astype(dtype), axis=1)
+        nb = self._mean_spectrum.size
+        spectra[:, :nb] -= (seg_mean[:, None] * self._mean_spectrum).astype(spectra.dtype)
         self._power += (spectra.real ** 2 + spectra.imag ** 2).sum(axis=0, dtype=np.float64)
         self.n_segments += n_seg
-        self._tail = data[n_seg * self.step:].copy()
+        self._tail = data[n_seg * step:].copy()
 
     def psd(self) -> tuple[np.ndarray, np.ndarray]:
         """``(frequencies_Hz, G)``, one-sided density in unit^2/Hz."""
@@ -145,19 +162,19 @@ class Demodulator:
         self.t_first_s = t_first_s
         self.total = 0j
         self.n = 0
-        self._cos = self._sin = np.zeros(0)
+        self._table = np.zeros((2, 0))
 
     def update(self, x: np.ndarray) -> None:
-        if self._cos.size < x.size:
+        if self._table.shape[1] < x.size:
             k = np.arange(x.size, dtype=np.float64)
             phase = 2 * np.pi * ((self.frequency_Hz * k / self.sample_rate_Hz) % 1.0)
-            self._cos, self._sin = np.cos(phase), -np.sin(phase)
+            self._table = np.stack((np.cos(phase), -np.sin(phase)))
         f, fs = self.frequency_Hz, self.sample_rate_Hz
         cycles = (f * self.t_first_s + f * self.n / fs) % 1.0   # float64: 1e-9 cycle over days
         start = np.exp(-2j * np.pi * cycles)
         x = np.asarray(x, dtype=np.float64)
-        m = x.size
-        self.total += complex(start * (_dot(x, self._cos[:m]) + 1j * _dot(x, self._sin[:m])))
+        re, im = np.einsum("ij,j->i", self._table[:, :x.size], x)
+        self.total += complex(start * complex(re, im))
         self.n += x.size
 
 
@@ -178,6 +195,10 @@ class SignalVibration:
     velocity_band_Hz: tuple[float, float] | None = None
     velocity_zone: str | None = None
     warnings: list[str] = field(default_factory=list)
+
+
+#: records of at least this many segments are averaged without overlap (see vibration_metrics)
+LONG_RECORD_SEGMENTS = 256
 
 
 def default_nperseg(sample_rate_Hz: float, n_samples: int, resolution_Hz: float = 2.0) -> int:
@@ -211,28 +232,33 @@ def vibration_metrics(chunks: Iterable[np.ndarray], sample_rate_Hz: float, *, n_
                       quantity: str, t_first_s: float = 0.0, speed_rpm: float = 0.0,
                       velocity_band_Hz: tuple[float, float] = (10.0, 1000.0),
                       zone_boundaries_m_per_s: tuple[float, float, float] | None = None,
-                      nperseg: int | None = None, callback=None) -> SignalVibration:
+                      nperseg: int | None = None, overlap: float | None = None,
+                      callback=None) -> SignalVibration:
     """All metrics of one signal from its chunks, in one pass (see the module doc).
 
     ``chunks`` yields 1-D arrays in order (e.g. ``(x for _, x in sig.iter_chunks(n))``);
     ``n_samples`` is the record's length (it fixes the segment length before reading).
     ``quantity`` is the signal's role: ``"acceleration"`` adds the velocity RMS.
-    ``callback(fraction_done, message)`` is called after every chunk.
+    ``overlap`` of the Welch segments: ``None`` takes 50 % for records shorter than 256
+    segments and none for longer ones, where overlap would double the transform work for a
+    variance gain nobody can see over hundreds of averages (and does not change the expected
+    PSD, hence the velocity RMS). ``callback(fraction_done, message)`` is called after every chunk.
     """
     if n_samples < 2:
         raise AnalysisError(f"record of {n_samples} samples: nothing to analyse")
     nperseg = default_nperseg(sample_rate_Hz, n_samples) if nperseg is None else int(nperseg)
+    if overlap is None:
+        overlap = 0.5 if n_samples < LONG_RECORD_SEGMENTS * nperseg else 0.0
     moments = RunningMoments()
-    welch = WelchAccumulator(sample_rate_Hz, nperseg)
+    welch = WelchAccumulator(sample_rate_Hz, nperseg, overlap)
     f_1x = speed_rpm / 60.0 if speed_rpm and speed_rpm > 0 else None
     demod = Demodulator(f_1x, sample_rate_Hz, t_first_s) if f_1x else None
     for x in chunks:
         x = np.asarray(x)
-        x64 = x.astype(np.float64, copy=False)
-        moments.update(x64)
+        d = moments.update(x)    # x - reference, float64
         welch.update(x)          # float32 records are transformed in single precision
         if demod is not None:
-            demod.update(x64)
+            demod.update(d)
         if callback is not None:
             callback(min(moments.n / n_samples, 1.0), "")
     freqs, G = welch.psd()
@@ -243,8 +269,9 @@ def vibration_metrics(chunks: Iterable[np.ndarray], sample_rate_Hz: float, *, n_
         df = freqs[1] - freqs[0]
         near = np.abs(freqs - f_1x) <= 3 * df
         result.one_x_amplitude = float(np.sqrt(2.0 * np.sum(G[near]) * df))
-        # the mean is removed from the coherent sum too (it leaks into low 1x frequencies)
-        correction = moments.mean * _geometric_sum(f_1x, sample_rate_Hz, t_first_s, moments.n)
+        # the demodulator saw x - reference; the mean is removed too (it leaks into a low 1x)
+        correction = (moments.mean - moments.reference) * _geometric_sum(
+            f_1x, sample_rate_Hz, t_first_s, moments.n)
         result.one_x_phase_deg = float(np.degrees(np.angle(demod.total - correction)))
         if f_1x > freqs[-1]:
             result.warnings.append(f"1x at {f_1x:g} Hz lies above the Nyquist frequency")

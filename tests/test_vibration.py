@@ -5,8 +5,15 @@ import numpy as np
 import pytest
 import scipy.signal
 
-from analysis.vibration import (RunningMoments, WelchAccumulator, defect_lines, velocity_rms,
-                                vibration_metrics, vibration_metrics_array, zone)
+from analysis.vibration import (
+    RunningMoments,
+    WelchAccumulator,
+    defect_lines,
+    velocity_rms,
+    vibration_metrics,
+    vibration_metrics_array,
+    zone,
+)
 from rigsim.errors import AnalysisError
 
 FS = 25_600.0
@@ -42,6 +49,14 @@ def test_welch_in_chunks_equals_scipy_welch():
     f_ref, G_ref = scipy.signal.welch(x, FS, nperseg=4096)
     assert np.array_equal(f, f_ref)
     assert np.max(np.abs(G - G_ref)) < 1e-12 * G_ref.max()
+    # without overlap (long records), and a float32 record transformed in single precision
+    acc = WelchAccumulator(FS, 4096, overlap=0.0)
+    for i in range(0, x.size, 10_007):
+        acc.update(x[i:i + 10_007].astype(np.float32))
+    _, G0 = acc.psd()
+    _, G0_ref = scipy.signal.welch(x.astype(np.float32).astype(np.float64), FS, nperseg=4096,
+                                   noverlap=0)
+    assert np.max(np.abs(G0 - G0_ref)) < 1e-5 * G0_ref.max()
 
 
 def test_rms_peak_to_peak_1x_and_velocity_of_known_tones():

@@ -23,6 +23,7 @@ References: P. D. Welch, IEEE Trans. Audio Electroacoust. 15 (1967) 70-73; ISO 2
 """
 from __future__ import annotations
 
+import functools
 from collections.abc import Iterable
 from dataclasses import dataclass, field
 
@@ -166,9 +167,7 @@ class Demodulator:
 
     def update(self, x: np.ndarray) -> None:
         if self._table.shape[1] < x.size:
-            k = np.arange(x.size, dtype=np.float64)
-            phase = 2 * np.pi * ((self.frequency_Hz * k / self.sample_rate_Hz) % 1.0)
-            self._table = np.stack((np.cos(phase), -np.sin(phase)))
+            self._table = _phase_table(self.frequency_Hz, self.sample_rate_Hz, x.size)
         f, fs = self.frequency_Hz, self.sample_rate_Hz
         cycles = (f * self.t_first_s + f * self.n / fs) % 1.0   # float64: 1e-9 cycle over days
         start = np.exp(-2j * np.pi * cycles)
@@ -176,6 +175,16 @@ class Demodulator:
         re, im = np.einsum("ij,j->i", self._table[:, :x.size], x)
         self.total += complex(start * complex(re, im))
         self.n += x.size
+
+
+@functools.lru_cache(maxsize=4)
+def _phase_table(frequency_Hz: float, sample_rate_Hz: float, n: int) -> np.ndarray:
+    """``[cos, -sin](2 pi f k / fs)`` for ``k < n`` (read-only; shared by a run's signals)."""
+    k = np.arange(n, dtype=np.float64)
+    phase = 2 * np.pi * ((frequency_Hz * k / sample_rate_Hz) % 1.0)
+    table = np.stack((np.cos(phase), -np.sin(phase)))
+    table.flags.writeable = False
+    return table
 
 
 @dataclass

@@ -25,13 +25,19 @@ import os
 
 os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
 
-import time  # noqa: E402
+import time
 
-import numpy as np  # noqa: E402
-from scipy.optimize import root  # noqa: E402
+import numpy as np
+from scipy.optimize import root
 
-from rigsim.bearing import (ball_contacts, collinear_guess, operating_points, preset, solve,  # noqa: E402
-                            standstill_axial_displacement)
+from rigsim.bearing import (
+    ball_contacts,
+    collinear_guess,
+    operating_points,
+    preset,
+    solve,
+    standstill_axial_displacement,
+)
 
 OUTPUTS = ("contact_angle_inner_deg", "contact_angle_outer_deg", "contact_load_inner_N",
            "contact_load_outer_N", "axial_displacement_m", "axial_stiffness_N_per_m",
@@ -51,7 +57,7 @@ def baseline_point(geom, speed_rpm: float, delta_T_C: float, preload_N: float) -
     z = geom.ball_count
     op = operating_points(geom, [speed_rpm], [delta_T_C])
     cos_psi = np.cos(2.0 * np.pi * np.arange(z) / z)[None, :]
-    ring_radial = lambda dr: op.centre_distance_radial_m + dr * cos_psi  # noqa: E731
+    ring_radial = lambda dr: op.centre_distance_radial_m + dr * cos_psi
     axial0 = standstill_axial_displacement(op, z, np.array([preload_N]))[0]
     x1, x2 = collinear_guess(op, np.full((1, z), axial0), ring_radial(0.0))
     scale_x = 1e-4     # metres -> O(1) unknowns for MINPACK

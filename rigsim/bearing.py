@@ -34,18 +34,20 @@ Ball equilibrium (forces on the ball; ``G = M_g / D``; outer control lambda_o = 
 ``F_a = sum_j (Q_i sin a_i + lambda_i G cos a_i)`` and
 ``F_r = sum_j (Q_i cos a_i - lambda_i G sin a_i) cos(psi_j)``.
 
-Solution: Newton's method on arrays over all operating points and balls at once. For a given ring
-displacement every ball's 2 x 2 equilibrium is solved (the Hertz constant, centrifugal force and
-gyroscopic moment are re-evaluated at every iteration from the current contact angles); around it
-a Newton iteration on the ring displacement uses the condensed (ball-eliminated) stiffness. The
-stiffnesses ``dF_a/d(delta_a)`` and ``dF_r/d(delta_r)`` are central differences of the fully
-converged ball equilibrium (their independence of the step is tested). A point that does not
-converge is reported (``converged`` False, its numbers NaN, a :class:`ConvergenceWarning`) or, with
+Solution: Newton's method on arrays over all operating points and balls at once. An iteration
+evaluates every contact once; each ball's 2 x 2 block (with the dependence of the centrifugal
+force and gyroscopic moment on the contact angles) is eliminated, leaving a 2 x 2 system for the
+ring displacement of each point (a Schur complement). The slow dependence of the Hertz constants on
+the contact angle is updated at every iteration (the converged state is exact). The stiffnesses
+``dF_a/d(delta_a)`` and ``dF_r/d(delta_r)`` are central differences of the fully converged ball
+equilibrium (their independence of the step is tested). A point that does not converge is
+reported (``converged`` False, its numbers NaN, a :class:`ConvergenceWarning`) or, with
 ``strict=True``, raises :class:`~rigsim.errors.ConvergenceError`.
 
 What the paper (``paper-thermal-preload-acbb.txt``) prints and this module does NOT copy (see
 ``docs/bearing-model.md``): eq. 1 (a strain that is a length), eqs. 7/9 (the ball growth counted a
-second time), eq. 4 (centrifugal force from the shaft speed, about 7x too high) and Table 1's pitch
+second time), eq. 4 (centrifugal force from the shaft speed: 5.3x too high here, 7.3x on Table 1's
+pitch diameter) and Table 1's pitch
 diameter (24.255 mm, the pitch radius: 17 balls of 6.5 mm cannot fit on it).
 """
 from __future__ import annotations
@@ -53,10 +55,10 @@ from __future__ import annotations
 import math
 import tomllib
 import warnings
-from dataclasses import dataclass, field, fields, replace
+from collections.abc import Callable
+from dataclasses import dataclass, field, fields
 from importlib import resources
 from pathlib import Path
-from typing import Callable
 
 import numpy as np
 
@@ -175,7 +177,7 @@ class BearingGeometry:
     # -- construction from files ------------------------------------------------------------
     @classmethod
     def from_dict(cls, data: dict, *, source: str = "geometry",
-                  allow_impossible_geometry: bool = False) -> "BearingGeometry":
+                  allow_impossible_geometry: bool = False) -> BearingGeometry:
         """Build from a mapping with the field names above (an optional ``[bearing]`` table).
 
         ``inner_conformity`` / ``outer_conformity`` may replace the groove radii.
@@ -216,7 +218,7 @@ class BearingGeometry:
         return cls(**values, allow_impossible_geometry=allow_impossible_geometry)
 
     @classmethod
-    def from_toml(cls, path, *, allow_impossible_geometry: bool = False) -> "BearingGeometry":
+    def from_toml(cls, path, *, allow_impossible_geometry: bool = False) -> BearingGeometry:
         """Read a geometry from a TOML file (see :meth:`from_dict`); BadFileError if unreadable."""
         path = Path(path)
         try:
@@ -381,7 +383,7 @@ class OperatingPoints:
     curvature_angle: str
     free_constants: tuple | None = None    # (K_i, K_o) when the curvature uses the free angle
 
-    def take(self, index) -> "OperatingPoints":
+    def take(self, index) -> OperatingPoints:
         """The points ``index`` (an integer array), e.g. to tile them for finite differences."""
         out = {}
         for f in fields(self):
@@ -418,7 +420,7 @@ def operating_points(geom: BearingGeometry, speed_rpm, delta_T_C, inner_ring_del
     if curvature_angle not in CURVATURE_ANGLES:
         raise ConfigError(f"unknown curvature angle {curvature_angle!r}; use one of "
                           f"{', '.join(CURVATURE_ANGLES)}")
-    col = lambda x: np.asarray(x, dtype=float).reshape(-1, 1)  # noqa: E731
+    col = lambda x: np.asarray(x, dtype=float).reshape(-1, 1)
     dT, dTi, dTo = col(delta_T_C), col(inner_ring_delta_T_C), col(outer_ring_delta_T_C)
     grow_b = 1.0 + geom.ball_expansion_per_K * dT
     grow_i = 1.0 + geom.inner_ring_expansion_per_K * dTi
@@ -556,7 +558,7 @@ def ball_contacts(op: OperatingPoints, ball_axial_m, ball_radial_m, ring_axial_m
     e_of_g = lam_i * ti - lam_o * to            # dE/dG
     radial = np.zeros_like(ti)
     radial[..., 1] = 1.0                        # dE/dF_c
-    outer = lambda a, b: a[..., :, None] * b[..., None, :]  # noqa: E731
+    outer = lambda a, b: a[..., :, None] * b[..., None, :]
     residual_by_ball = h_i + h_o + outer(e_of_g, g_by_ball) + outer(radial, fc_by_ball)
     residual_by_ring = -h_i + outer(e_of_g, g_by_ring) + outer(radial, fc_by_ring)
     force_by_ball = h_i + outer(lam_i * ti, g_by_ball)
@@ -616,13 +618,14 @@ def collinear_guess(op: OperatingPoints, ring_axial_m, ring_radial_m):
 
 
 def solve_balls(op: OperatingPoints, ring_axial_m, ring_radial_m, ball_axial_m=None,
-                ball_radial_m=None, *, force_scale_N=None, inner_open=None):
+                ball_radial_m=None, *, force_scale_N=None, outer_only: bool = False):
     """Equilibrium of every ball for the given inner-groove centre positions (A1, A2), shape (P, Z).
 
     Returns (X1, X2, contacts, converged (P,), iterations). Newton from the given positions or the
     collinear standstill guess. Balls with both contacts open are reset each iteration: at
     standstill to mid-gap (no load, zero residual), at speed onto the outer race (the centrifugal
-    force carries them there).
+    force carries them there). ``outer_only``: the inner race is taken away (a ball riding on the
+    outer race alone, for the touching position of a vanishing preload).
     """
     a1 = np.broadcast_to(ring_axial_m, np.broadcast_shapes(np.shape(ring_axial_m), np.shape(ring_radial_m)))
     a2 = np.broadcast_to(ring_radial_m, a1.shape)
@@ -640,14 +643,14 @@ def solve_balls(op: OperatingPoints, ring_axial_m, ring_radial_m, ball_axial_m=N
     for iterations in range(1, _BALL_MAX_ITERATIONS + 1):
         c = ball_contacts(op, x1, x2, a1, a2, m_start)
         m_start = c.parameter_m
-        if inner_open is None:
+        if not outer_only:
             x1, x2, moved = _reset_open_balls(op, c, x1, x2, a1, a2)
             if moved:
                 c = ball_contacts(op, x1, x2, a1, a2, m_start)
                 m_start = c.parameter_m
         e1, e2 = c.residual
         jac = c.residual_by_ball
-        if inner_open is not None:
+        if outer_only:
             e1 = e1 - c.ring_force[0]
             e2 = e2 - c.ring_force[1]
             jac = c.outer_by_ball
@@ -736,7 +739,7 @@ def _touching_axial_at_speed(op, cos_psi):
     x1 = np.zeros_like(x2)
     far = np.zeros_like(x2)
     x1, x2, _, ok, _ = solve_balls(op, far, op.centre_distance_radial_m + 0.0 * far, x1, x2,
-                                   force_scale_N=np.maximum(fc, 1e-3), inner_open=True)
+                                   force_scale_N=np.maximum(fc, 1e-3), outer_only=True)
     reach = op.inner_gap_m**2 - (op.centre_distance_radial_m - x2) ** 2
     return (x1 + np.sqrt(np.maximum(reach, 0.0)))[:, 0], ok
 
@@ -788,7 +791,7 @@ def _solve_rings(op, ball_count, preload_N, radial_load_N, *, mode, target_axial
     if mode != "spring":
         axial = target_axial_m.copy()
     radial = np.zeros_like(axial)
-    ring_pos = lambda ax, rad: (ax[:, None] + 0.0 * cos_psi,  # noqa: E731
+    ring_pos = lambda ax, rad: (ax[:, None] + 0.0 * cos_psi,
                                 op.centre_distance_radial_m + rad[:, None] * cos_psi)
     a1, a2 = ring_pos(axial, radial)
     x1, x2 = collinear_guess(op, a1, a2)
@@ -1074,7 +1077,7 @@ def solve(geom: BearingGeometry, *, speed_rpm, delta_T_C=0.0, preload_N=300.0, m
     shape = arrays[0].shape
     speed, dT, preload, radial, offset, dTi, dTo, ref_speed = (a.ravel() for a in arrays)
     report = callback or (lambda fraction, message: None)
-    options = dict(control=control, hertz_method=hertz_method, curvature_angle=curvature_angle)
+    options = {"control": control, "hertz_method": hertz_method, "curvature_angle": curvature_angle}
     z = geom.ball_count
 
     blocks = []
@@ -1088,9 +1091,9 @@ def solve(geom: BearingGeometry, *, speed_rpm, delta_T_C=0.0, preload_N=300.0, m
     joined = {key: np.concatenate([b[key] for b in blocks]) for key in blocks[0]}
     converged = joined["converged"]
     bad = ~converged
-    nan = lambda x: np.where(bad.reshape((-1,) + (1,) * (np.ndim(x) - 1)), np.nan, x)  # noqa: E731
-    per_point = lambda key: nan(joined[key]).reshape(shape)  # noqa: E731
-    per_ball = lambda key: nan(joined[key]).reshape(shape + (z,))  # noqa: E731
+    nan = lambda x: np.where(bad.reshape((-1,) + (1,) * (np.ndim(x) - 1)), np.nan, x)
+    per_point = lambda key: nan(joined[key]).reshape(shape)
+    per_ball = lambda key: nan(joined[key]).reshape(shape + (z,))
     state = BearingState(
         geometry=geom, preload_mode=mode,
         speed_rpm=speed.reshape(shape), delta_T_C=dT.reshape(shape),

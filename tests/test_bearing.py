@@ -221,7 +221,7 @@ def test_standstill_radial_stiffness_published_figures():
 
 def test_stiffness_when_balls_unload_is_step_independent():
     """A light preload and a radial load that unloads part of the ball set."""
-    kw = dict(speed_rpm=8000.0, preload_N=20.0, radial_load_N=300.0)
+    kw = {"speed_rpm": 8000.0, "preload_N": 20.0, "radial_load_N": 300.0}
     fine, coarse = solve(B7007C, stiffness_step=1e-4, **kw), solve(B7007C, stiffness_step=1e-3, **kw)
     assert fine.converged and 0 < fine.loaded_balls < B7007C.ball_count
     assert np.min(fine.ball_contact_load_inner_N) == 0.0
@@ -283,7 +283,7 @@ def test_rigid_reference_and_thermal_preload():
 
 
 def test_elastic_preload_has_spring_and_rigid_as_limits():
-    kw = dict(speed_rpm=5000.0, delta_T_C=40.0, preload_N=300.0)
+    kw = {"speed_rpm": 5000.0, "delta_T_C": 40.0, "preload_N": 300.0}
     spring = solve(B7007C, mode="spring", **kw)
     rigid = solve(B7007C, mode="rigid", **kw)
     soft = solve(B7007C, mode="elastic", spring_rate_N_per_m=1.0, **kw)
@@ -300,7 +300,7 @@ def test_elastic_preload_has_spring_and_rigid_as_limits():
 
 def test_ring_growth_takes_clearance_the_other_way():
     """A hotter inner ring (rigid preload) adds preload; a hotter outer ring relieves it."""
-    kw = dict(speed_rpm=5000.0, preload_N=300.0, mode="rigid")
+    kw = {"speed_rpm": 5000.0, "preload_N": 300.0, "mode": "rigid"}
     hot_inner = solve(B7007C, inner_ring_delta_T_C=20.0, **kw)
     hot_outer = solve(B7007C, outer_ring_delta_T_C=20.0, **kw)
     assert hot_inner.preload_N > 300.0 > hot_outer.preload_N
@@ -372,17 +372,17 @@ def test_wide_sweep_converges():
 
 
 @pytest.mark.parametrize("kwargs, match", [
-    (dict(preload_N=-1.0), "preload_N"),
-    (dict(speed_rpm=-5.0), "speed_rpm"),
-    (dict(speed_rpm="fast"), "speed_rpm"),
-    (dict(mode="loose"), "preload mode"),
-    (dict(mode="elastic"), "spring_rate"),
-    (dict(delta_T_C=float("nan")), "delta_T_C"),
-    (dict(control="cage"), "raceway control"),
-    (dict(hertz_method="guess"), "Hertz method"),
+    ({"preload_N": -1.0}, "preload_N"),
+    ({"speed_rpm": -5.0}, "speed_rpm"),
+    ({"speed_rpm": "fast"}, "speed_rpm"),
+    ({"mode": "loose"}, "preload mode"),
+    ({"mode": "elastic"}, "spring_rate"),
+    ({"delta_T_C": float("nan")}, "delta_T_C"),
+    ({"control": "cage"}, "raceway control"),
+    ({"hertz_method": "guess"}, "Hertz method"),
 ])
 def test_bad_arguments_raise_config_error(kwargs, match):
-    args = dict(speed_rpm=5000.0) | kwargs
+    args = {"speed_rpm": 5000.0} | kwargs
     with pytest.raises(ConfigError, match=match):
         solve(B7007C, **args)
 

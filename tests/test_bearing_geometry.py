@@ -9,9 +9,9 @@ import pytest
 from rigsim.bearing import BearingGeometry, preset, solve
 from rigsim.errors import BadFileError, ConfigError, GeometryError
 
-GOOD = dict(ball_diameter_m=6.5e-3, pitch_diameter_m=48.51e-3, ball_count=17,
-            inner_groove_radius_m=3.705e-3, outer_groove_radius_m=3.510e-3,
-            free_contact_angle_deg=15.0)
+GOOD = {"ball_diameter_m": 6.5e-3, "pitch_diameter_m": 48.51e-3, "ball_count": 17,
+            "inner_groove_radius_m": 3.705e-3, "outer_groove_radius_m": 3.510e-3,
+            "free_contact_angle_deg": 15.0}
 
 
 def test_b7007c_preset_is_table_1_with_the_pitch_diameter_fixed():
@@ -39,21 +39,21 @@ def test_unknown_preset():
 
 
 @pytest.mark.parametrize("change, match", [
-    (dict(inner_groove_radius_m=3.25e-3), "inner groove conformity"),
-    (dict(outer_groove_radius_m=3.0e-3), "outer groove conformity"),
-    (dict(free_contact_angle_deg=60.0), r"\[0, 60\)"),
-    (dict(free_contact_angle_deg=-1.0), r"\[0, 60\)"),
-    (dict(pitch_diameter_m=30e-3), "do not fit"),
-    (dict(ball_diameter_m=0.0), "ball_diameter_m"),
-    (dict(ball_diameter_m=-6.5e-3), "ball_diameter_m"),
-    (dict(ball_count=2), "ball_count"),
-    (dict(youngs_modulus_Pa=0.0), "youngs_modulus_Pa"),
-    (dict(poisson_ratio=0.5), "poisson_ratio"),
-    (dict(poisson_ratio=0.0), "poisson_ratio"),
-    (dict(density_kg_per_m3=-1.0), "density"),
-    (dict(radial_clearance_m=-1e-6), "radial_clearance_m"),
-    (dict(radial_clearance_m=1e-5), "disagree"),
-    (dict(pitch_diameter_m=6.5e-3), "pitch_diameter_m"),
+    ({"inner_groove_radius_m": 3.25e-3}, "inner groove conformity"),
+    ({"outer_groove_radius_m": 3.0e-3}, "outer groove conformity"),
+    ({"free_contact_angle_deg": 60.0}, r"\[0, 60\)"),
+    ({"free_contact_angle_deg": -1.0}, r"\[0, 60\)"),
+    ({"pitch_diameter_m": 30e-3}, "do not fit"),
+    ({"ball_diameter_m": 0.0}, "ball_diameter_m"),
+    ({"ball_diameter_m": -6.5e-3}, "ball_diameter_m"),
+    ({"ball_count": 2}, "ball_count"),
+    ({"youngs_modulus_Pa": 0.0}, "youngs_modulus_Pa"),
+    ({"poisson_ratio": 0.5}, "poisson_ratio"),
+    ({"poisson_ratio": 0.0}, "poisson_ratio"),
+    ({"density_kg_per_m3": -1.0}, "density"),
+    ({"radial_clearance_m": -1e-6}, "radial_clearance_m"),
+    ({"radial_clearance_m": 1e-5}, "disagree"),
+    ({"pitch_diameter_m": 6.5e-3}, "pitch_diameter_m"),
 ])
 def test_impossible_geometry_names_the_limit(change, match):
     with pytest.raises(GeometryError, match=match):
@@ -65,8 +65,8 @@ def test_clearance_and_free_angle_are_one_thing():
     g = BearingGeometry(**GOOD)
     a = g.curvature_centre_distance_m
     assert g.diametral_clearance_m == pytest.approx(2 * a * (1 - math.cos(math.radians(15.0))))
-    same = BearingGeometry(**(GOOD | dict(free_contact_angle_deg=0.0,
-                                          radial_clearance_m=g.diametral_clearance_m)))
+    same = BearingGeometry(**(GOOD | {"free_contact_angle_deg": 0.0,
+                                          "radial_clearance_m": g.diametral_clearance_m}))
     assert math.degrees(same.free_contact_angle_rad) == pytest.approx(15.0, rel=1e-12)
     assert same.axial_play_m == pytest.approx(a * math.sin(math.radians(15.0)))
     # the curvature centres, centred: radial distance A cos(alpha_0)
@@ -87,16 +87,16 @@ def test_from_toml(tmp_path):
 @pytest.mark.parametrize("text, error, match", [
     ("[bearing\n", BadFileError, "not valid TOML"),
     ("[bearing]\nball_diameter_m = 6.5e-3\n", ConfigError, "missing key 'pitch_diameter_m'"),
-    ('[bearing]\nball_diameter_m = "big"\npitch_diameter_m = 0.05\nball_count = 17\n'
-     "inner_groove_radius_m = 3.7e-3\nouter_groove_radius_m = 3.5e-3\n", ConfigError,
+    (('[bearing]\nball_diameter_m = "big"\npitch_diameter_m = 0.05\nball_count = 17\n'
+     "inner_groove_radius_m = 3.7e-3\nouter_groove_radius_m = 3.5e-3\n"), ConfigError,
      "ball_diameter_m must be a number"),
-    ("[bearing]\nball_diameter_m = 6.5e-3\npitch_diameter_m = 0.05\nball_count = 17.5\n"
-     "inner_groove_radius_m = 3.7e-3\nouter_groove_radius_m = 3.5e-3\n", ConfigError, "ball_count"),
-    ("[bearing]\nball_diameter_m = 6.5e-3\npitch_diameter_m = 0.05\nball_count = 17\n"
-     "inner_groove_radius_m = 3.7e-3\nouter_groove_radius_m = 3.5e-3\nwidth_m = 0.014\n",
+    (("[bearing]\nball_diameter_m = 6.5e-3\npitch_diameter_m = 0.05\nball_count = 17.5\n"
+     "inner_groove_radius_m = 3.7e-3\nouter_groove_radius_m = 3.5e-3\n"), ConfigError, "ball_count"),
+    (("[bearing]\nball_diameter_m = 6.5e-3\npitch_diameter_m = 0.05\nball_count = 17\n"
+     "inner_groove_radius_m = 3.7e-3\nouter_groove_radius_m = 3.5e-3\nwidth_m = 0.014\n"),
      ConfigError, "unknown key 'width_m'"),
-    ("[bearing]\nball_diameter_m = 6.5e-3\npitch_diameter_m = 0.02\nball_count = 17\n"
-     "inner_groove_radius_m = 3.7e-3\nouter_groove_radius_m = 3.5e-3\n", GeometryError, "do not fit"),
+    (("[bearing]\nball_diameter_m = 6.5e-3\npitch_diameter_m = 0.02\nball_count = 17\n"
+     "inner_groove_radius_m = 3.7e-3\nouter_groove_radius_m = 3.5e-3\n"), GeometryError, "do not fit"),
 ])
 def test_bad_toml(tmp_path, text, error, match):
     path = tmp_path / "bad.toml"

@@ -39,7 +39,7 @@ def test_rigid_mode_and_options(capsys):
 
 def test_table_lists_every_point():
     result = subprocess.run([sys.executable, "-m", "rig.cli", "model", "--speed", "0,5000",
-                             "--delta-t", "0,20"], capture_output=True, text=True)
+                             "--delta-t", "0,20"], check=False, capture_output=True, text=True)
     assert result.returncode == 0, result.stderr
     assert result.stdout.count("yes") == 4 and "k_a N/um" in result.stdout
 

@@ -45,7 +45,7 @@ from typing import Any, Protocol
 
 import numpy as np
 
-from rigsim.errors import BadFileError, ConfigError, DriverError
+from rigsim.errors import BadFileError, ConfigError, DriverError, RigError
 
 #: SocketCAN error classes (linux/can/error.h) used in ``< error CLASS ... >``.
 CAN_ERR_BUSOFF = 0x40
@@ -239,7 +239,8 @@ class RigBus:
     def apply_command(self, frame_id: int, is_extended: bool, data: bytes) -> dict[str, float] | None:
         """Decode a frame a client sent; a heater setpoint or speed command goes to the rig.
 
-        Returns the decoded signals, or None for a frame that is not a command of the DBC.
+        Returns the decoded signals, or None for a frame that is not a command of the DBC or a
+        value the rig refused.
         """
         try:
             message = self.database.get_message_by_frame_id(frame_id)
@@ -254,10 +255,13 @@ class RigBus:
         except Exception:  # noqa: BLE001 - a malformed command frame is ignored, as a node would
             return None
         for name, role in roles.items():
-            if role == "setpoint_temperature" and hasattr(self.provider, "set_setpoint"):
-                self.provider.set_setpoint(float(decoded[name]))
-            elif role == "speed_command" and hasattr(self.provider, "set_speed"):
-                self.provider.set_speed(float(decoded[name]))
+            try:
+                if role == "setpoint_temperature" and hasattr(self.provider, "set_setpoint"):
+                    self.provider.set_setpoint(float(decoded[name]))
+                elif role == "speed_command" and hasattr(self.provider, "set_speed"):
+                    self.provider.set_speed(float(decoded[name]))
+            except RigError:  # the rig refuses the value; a bus node keeps running
+                return None
         return {k: float(v) for k, v in decoded.items()}
 
 

@@ -1,6 +1,6 @@
 """Helpers of the CAN tests: processes on 127.0.0.1, bounded in count and time.
 
-``start_server(...)`` runs ``rig serve-can`` (or ``tests/can_fixture_server.py``) in a subprocess (with ``--port 0``: the server picks a
+``start_server(...)`` runs ``rig serve-can`` in a subprocess (with ``--port 0``: the server picks a
 free port and prints it) and returns once it listens; ``read_log(path)`` reads the server's
 JSON-lines log of every frame it produced. Every wait here has a deadline, and every process is
 stopped by the test that started it (``stop_process``).
@@ -21,15 +21,10 @@ ROOT = Path(__file__).resolve().parents[1]
 _SERVING = re.compile(r"serving socketcand on ([\d.]+):(\d+)")
 
 
-FIXTURE_SERVER = [sys.executable, str(ROOT / "tests" / "can_fixture_server.py")]
-RIG_SERVER = [sys.executable, "-m", "rig.cli", "serve-can"]
-
-
-def start_server(*args: str, log: Path, port: int = 0, server: list[str] = RIG_SERVER,
-                 timeout_s: float = 30.0):
-    """``rig serve-can --port PORT --log LOG ARGS...`` (or the same options of the fixture
-    server, whose stand-in rig needs no rigsim.rig); returns ``(process, port)``."""
-    cmd = [*server, "--host", "127.0.0.1", "--port", str(port), "--log", str(log), *args]
+def start_server(*args: str, log: Path, port: int = 0, timeout_s: float = 30.0):
+    """``rig serve-can --port PORT --log LOG ARGS...``; returns ``(process, port)``."""
+    cmd = [sys.executable, "-m", "rig.cli", "serve-can", "--host", "127.0.0.1", "--port", str(port),
+           "--log", str(log), *args]
     env = dict(os.environ, PYTHONUNBUFFERED="1")
     proc = subprocess.Popen(cmd, cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE,
                             text=True, env=env)

@@ -1,7 +1,8 @@
 """Reliability of the CAN path against real processes on 127.0.0.1.
 
-The server runs in a subprocess (the socketcand gateway of ``rigsim.gateway``), the CAN source
-runs here and talks to it through python-can's own socketcand client. What the server sent is in
+The server is ``rig serve-can`` in a subprocess (the software rig behind the socketcand gateway of
+``rigsim.gateway``); the CAN source runs here and talks to it through python-can's own socketcand
+client. What the server sent is in
 its JSON-lines log: the tests compare the received series, the gap events and the bus errors with
 it. Every wait has a deadline; every process is stopped by the test that started it.
 """
@@ -12,7 +13,7 @@ from collections import defaultdict
 
 import numpy as np
 import pytest
-from can_helpers import FIXTURE_SERVER, frames_in_log, read_log, start_server, stop_process
+from can_helpers import frames_in_log, read_log, start_server, stop_process
 
 from daq.sources import open_source
 from rigsim.errors import DriverError
@@ -25,9 +26,11 @@ def _source(port: int, **extra):
                        bus_options={"host": "127.0.0.1", "port": str(port)}, **extra)
 
 
-def _record(source, seconds: float, until=None):
-    """Read for ``seconds`` (or until ``until(collected)`` is true); everything collected."""
-    got = {"series": defaultdict(lambda: ([], [])), "events": [], "frames": []}
+def _record(source, seconds: float, until=None, got=None):
+    """Read for ``seconds`` (or until ``until(collected)`` is true), adding to ``got``."""
+    if got is None:
+        got = {"series": defaultdict(lambda: ([], [])), "events": [], "frames": None}
+    frames = [] if got["frames"] is None else [got["frames"]]
     end = time.monotonic() + seconds
     while time.monotonic() < end:
         out = source.read(0.1)
@@ -36,10 +39,10 @@ def _record(source, seconds: float, until=None):
             got["series"][chunk.channel][1].extend(chunk.value)
         got["events"] += out.events
         if out.can_frames is not None:
-            got["frames"].append(out.can_frames)
+            frames.append(out.can_frames)
         if until is not None and until(got):
             break
-    got["frames"] = np.concatenate(got["frames"]) if got["frames"] else None
+    got["frames"] = np.concatenate(frames) if frames else None
     return got
 
 
@@ -47,17 +50,26 @@ def _t_session(stamp: str) -> float:
     return float(stamp) - T0_NS / 1e9
 
 
-@pytest.fixture
-def faulty_bus(tmp_path):
-    """A server that drops every 5th frame of each message and goes bus-off for 0.5 s 1.5 s
-    after the source connected; the source recorded 3.5 s of it."""
-    log = tmp_path / "server.jsonl"
+@pytest.fixture(scope="module")
+def faulty_bus(tmp_path_factory):
+    """``rig serve-can`` dropping every 5th frame of each message and going bus-off for 0.5 s
+    1.5 s after the source connected; the source records 2.6 s, sends a heater setpoint and a
+    speed command, and records until the rig answers (at most 3 s more)."""
+    log = tmp_path_factory.mktemp("faulty") / "server.jsonl"
     proc, port = start_server("--drop-every", "5", "--bus-off-at", "1.5", "--bus-off-duration",
-                              "0.5", "--duration", "20", log=log, server=FIXTURE_SERVER)
+                              "0.5", "--duration", "30", log=log)
     try:
         source = _source(port)
         source.start(T0_NS)
-        got = _record(source, 3.5)
+        got = _record(source, 2.6)
+        got["setpoint_accepted"] = source.send_setpoint(temperature_C=42.5, speed_rpm=10000.0)
+        got["setpoint_t_s"] = source.now_s()
+
+        def answered(g):  # the spindle ramps towards the command, the heater starts heating
+            return (max(g["series"]["spindle_speed"][1], default=0) > 1000
+                    and max(g["series"]["heater_power"][1], default=0) > 0)
+
+        _record(source, 3.0, until=answered, got=got)
         source.stop()
     finally:
         stop_process(proc)
@@ -81,6 +93,27 @@ def test_series_carry_the_values_the_server_sent(faulty_bus):
             assert abs(value - expected) <= 0.5 * _resolution(name) + 1e-9
             n_checked += 1
     assert n_checked >= 100
+
+
+def test_the_server_sent_what_the_rig_with_that_seed_computes(faulty_bus):
+    from rigsim.rig import Rig
+
+    _, log = faulty_bus
+    rig = Rig.from_file(None, seed=0)  # the server's rig: default rig, seed 0
+    sig_to_channel = {"bearing_temp_front": "temp_bearing_front",
+                      "bearing_temp_rear": "temp_bearing_rear", "ambient_temp": "temp_ambient",
+                      "spindle_speed": "spindle_speed", "heater_power": "heater_power"}
+    first_command = next(i for i, r in enumerate(log) if r["kind"] == "command")
+    before = frames_in_log(log[:first_command])  # the rig of this test gets no commands
+    temps = [r for r in before if r["name"] == "RIG_BEARING_TEMP"]
+    ambient = [r for r in before if r["name"] == "RIG_AMBIENT"]
+    assert len(temps) >= 30
+    for tick, (temp, amb) in enumerate(zip(temps, ambient)):  # one frame per 0.1 s tick
+        slow = rig.advance(0.1)
+        assert temp["counter"] == tick % 256
+        for record in (temp, amb):
+            for signal, value in record["values"].items():
+                assert value == slow[sig_to_channel[signal]][1][-1], (tick, signal)
 
 
 def _resolution(signal: str) -> float:
@@ -122,15 +155,14 @@ def test_bus_off_is_logged_and_recording_goes_on(faulty_bus):
 
 def test_a_server_restart_is_survived_with_a_gap(tmp_path):
     log1, log2 = tmp_path / "first.jsonl", tmp_path / "second.jsonl"
-    proc, port = start_server("--duration", "20", log=log1, server=FIXTURE_SERVER)
+    proc, port = start_server("--duration", "20", log=log1)
     source = _source(port, silence_timeout_s=0.5, reconnect_interval_s=0.1)
     restarted = None
     try:
         source.start(T0_NS)
         before = _record(source, 1.0)
         stop_process(proc)
-        restarted, _ = start_server("--duration", "20", "--seed", "1", log=log2, port=port,
-                                    server=FIXTURE_SERVER)
+        restarted, _ = start_server("--duration", "20", "--seed", "1", log=log2, port=port)
         after = _record(source, 8.0, until=lambda got: any(
             e.kind == "gap" for e in got["events"]) and len(got["series"]["heater_power"][0]) > 5)
     finally:
@@ -157,23 +189,16 @@ def test_a_server_restart_is_survived_with_a_gap(tmp_path):
     assert len(t_s) > 5 and all(v == sent[round(t, 6)] for t, v in zip(t_s, values))
 
 
-def test_setpoint_frames_reach_the_rig(tmp_path):
-    log = tmp_path / "server.jsonl"
-    proc, port = start_server("--duration", "20", log=log, server=FIXTURE_SERVER)
-    try:
-        source = _source(port)
-        source.start(T0_NS)
-        assert source.send_setpoint(temperature_C=42.5, speed_rpm=10000.0)
-        # the fixture rig's heater power follows 10 W/K * (setpoint - 20 C) plus noise
-        got = _record(source, 3.0, until=lambda g: any(
-            v > 200 for v in g["series"]["heater_power"][1]))
-        source.stop()
-    finally:
-        stop_process(proc)
-    commands = [r for r in read_log(log) if r["kind"] == "command"]
+def test_setpoint_frames_reach_the_rig(faulty_bus):
+    got, log = faulty_bus
+    assert got["setpoint_accepted"]
+    commands = [r for r in log if r["kind"] == "command"]
     assert [c["signals"] for c in commands] == [{"heater_setpoint": 42.5},
                                                 {"spindle_speed_command": 10000.0}]
-    assert max(got["series"]["heater_power"][1]) > 200
+    t_s, speed = map(np.asarray, got["series"]["spindle_speed"])
+    _, power = map(np.asarray, got["series"]["heater_power"])
+    assert np.all(speed[t_s < got["setpoint_t_s"]] < 5) and speed.max() > 1000  # at rest: noise
+    assert np.all(power[t_s < got["setpoint_t_s"]] == 0) and power.max() > 0
 
 
 def test_unreachable_server_is_one_clear_line(tmp_path):
@@ -190,20 +215,18 @@ def test_unreachable_server_is_one_clear_line(tmp_path):
     assert time.monotonic() - started < 2.0  # not python-can's 10 s of retries
 
 
-def test_a_busy_port_is_one_clear_line():
+def test_a_busy_port_is_one_clear_line(capsys):
     import socket
 
-    from can_fixture_server import RampRig
-
-    from rigsim.gateway import RigBus, SocketcandServer
+    from rig.cli import main
 
     with socket.socket() as other:  # somebody else listens there
         other.bind(("127.0.0.1", 0))
         other.listen(1)
         busy = other.getsockname()[1]
-        with pytest.raises(DriverError) as error:
-            SocketcandServer(RigBus(RampRig()), port=busy)
-    assert str(error.value) == f"cannot serve socketcand on 127.0.0.1:{busy}: address already in use"
+        assert main(["serve-can", "--port", str(busy), "--duration", "1"]) == 2
+    assert capsys.readouterr().err.strip() == (
+        f"error: cannot serve socketcand on 127.0.0.1:{busy}: address already in use")
 
 
 def test_serve_can_rejects_a_bad_test_aid_in_one_line(capsys):

@@ -100,9 +100,11 @@ def test_vibration_rms_within_2_percent_of_the_noise_free_signal(campaign):
                 (run.run_id, name)
 
 
-@pytest.mark.xfail(strict=True, reason="rigsim: the sensors' 0.5 Hz AC coupling starts from rest "
-                   "at every run, so the first ~0.5 s carry a settling transient that raises the "
-                   "recorded peak-to-peak by up to ~60 % (measured after 0.5 s: within 1 %)")
+@pytest.mark.xfail(strict=True, reason="not reachable as specified: (1) rigsim's 0.5 Hz AC coupling "
+                   "starts from rest at every run, a settling transient that raises the recorded "
+                   "displacement peak-to-peak by ~55 % over a 4 s run; (2) past it, the probe "
+                   "noise's extremes (about +-4 sigma) still add 8-11 % to a noise-free "
+                   "peak-to-peak of ~4.7 um")
 def test_vibration_peak_to_peak_within_2_percent_of_the_noise_free_signal(campaign):
     result, truth = campaign
     for run in (r for r in result.runs if r.kind == "vibration"):

@@ -500,7 +500,10 @@ def write_csv(result: SessionResult, directory: str | os.PathLike) -> list[Path]
 def write_uff(result: SessionResult, directory: str | os.PathLike) -> list[Path]:
     """One UFF file per impact run: dataset 164 (SI units), then dataset 58 of the averaged
     receptance (m/N, the chosen estimator) and of its coherence."""
-    import pyuff
+    try:
+        import pyuff
+    except ImportError:
+        raise ConfigError("UFF export needs pyuff: pip install 'bearing-rig[uff]'") from None
     directory = Path(directory)
     directory.mkdir(parents=True, exist_ok=True)
     written = []

@@ -34,19 +34,21 @@ class HitDetector:
 
     A hit starts when the force reaches ``trigger_level_N`` and ends when it falls below
     ``rearm_fraction * trigger_level_N``; its peak is the largest force in between. A trigger
-    within ``record_length_s`` of the previous hit's trigger is the hammer bouncing: it spoils that
-    hit's record (verdict ``"double hit"``) and is not a hit of its own. A peak at or beyond
-    ``range_max_N`` is an ``"overload"``. A hit is *final* once its record window has passed
-    (:meth:`final_hits`), because a bounce can still arrive until then.
+    within ``double_hit_window_s`` of the previous hit's trigger is the hammer bouncing back (a
+    rebound comes within a millisecond or so): it spoils that hit's record (verdict
+    ``"double hit"``) and is not a hit of its own. A peak at or beyond ``range_max_N`` is an
+    ``"overload"``. A hit is *final* once its record window (``record_length_s``) has passed
+    (:meth:`final_hits`).
     """
 
     def __init__(self, trigger_level_N: float, sample_rate_Hz: float, *,
                  record_length_s: float = 0.5, rearm_fraction: float = 0.5,
-                 range_max_N: float = math.inf):
+                 range_max_N: float = math.inf, double_hit_window_s: float = 0.01):
         self.level = float(trigger_level_N)
         self.rearm = self.level * rearm_fraction
         self.fs = float(sample_rate_Hz)
         self.record_length_s = float(record_length_s)
+        self.double_hit_window_s = min(float(double_hit_window_s), self.record_length_s)
         self.range_max_N = float(range_max_N)
         self.hits: list[Hit] = []
         self._armed = True  # waiting for the force to rise above the trigger level
@@ -71,7 +73,7 @@ class HitDetector:
                 t = t_first_s + i / self.fs
                 self._armed = False
                 self._peak, self._peak_t = -math.inf, math.nan
-                self._bounce = bool(self.hits) and t - self._trigger_t < self.record_length_s
+                self._bounce = bool(self.hits) and t - self._trigger_t < self.double_hit_window_s
                 if self._bounce:  # known now, before the spoilt hit can be declared final
                     self.hits[-1].verdict = "double hit"
                 else:

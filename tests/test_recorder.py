@@ -150,7 +150,7 @@ setpoint_C = 30.0
 
 def test_hit_detector_verdicts_do_not_depend_on_block_size() -> None:
     fs = FS
-    x = hammer_block(0, 20000, [0.1, 0.5, 0.52, 1.0], 900.0, fs=fs)  # 0.52: a bounce
+    x = hammer_block(0, 20000, [0.1, 0.5, 0.504, 1.0], 900.0, fs=fs)  # 0.504: a bounce
     x[int(1.0 * fs):int(1.0 * fs) + 5] = 5000.0  # the last hit clips at the range
     results = []
     for block in (7, 1000, 20000):

@@ -27,6 +27,10 @@ import numpy as np
 
 from rigsim.errors import AnalysisError
 
+class NoHitsError(AnalysisError):
+    """A force record without a single hit: a fact about the run, not a failure to compute."""
+
+
 #: The rejection reasons of SCHEMA.md section 2, in the order the checks are made.
 REASONS = ("overload", "double_hit", "force_bandwidth", "not_decayed", "other")
 
@@ -321,7 +325,7 @@ def process_hits(force: np.ndarray, response: np.ndarray, sample_rate_Hz: float,
                             "records differ in length")
     triggers, level, _ = find_triggers(force, sample_rate_Hz, trigger)
     if triggers.size == 0:
-        raise AnalysisError("no hit found in the force record (trigger level "
+        raise NoHitsError("no hit found in the force record (trigger level "
                             f"{level:g} N above the offset)")
     pre, block = block_layout(triggers, sample_rate_Hz, trigger)
     raw_f = cut_blocks(force, triggers, pre, block)

@@ -33,7 +33,8 @@ from typing import Any
 import numpy as np
 
 from analysis.frf import FRF, ROLE_QUANTITY, hit_spectra
-from analysis.impact import CheckSettings, HitBlocks, TriggerSettings, process_hits
+from analysis.impact import (CheckSettings, HitBlocks, NoHitsError, TriggerSettings,
+                             process_hits)
 from analysis.stiffness import ImpactStiffness, StiffnessSettings, impact_stiffness
 from analysis.trend import (StiffnessTrend, VibrationChange, VibrationPoint, stiffness_trend,
                             vibration_change, window_mean)
@@ -83,6 +84,7 @@ class ImpactRunResult:
     response_unit: str = ""
     blocks: HitBlocks | None = None
     stiffness: ImpactStiffness | None = None
+    no_hits: bool = False          # the force record was searched and holds no hit
 
 
 @dataclass
@@ -303,11 +305,17 @@ def _analyze_impact(run, settings: AnalysisSettings, warnings: list[str]) -> Imp
     f = np.asarray(force[f_start:f_start + n], dtype=np.float64)
     x = np.asarray(response[x_start:x_start + n], dtype=np.float64)
     quantity = ROLE_QUANTITY[response.role]
-    blocks = process_hits(
-        f, x, fs, band_Hz=settings.band_Hz, force_range=(force.range_min, force.range_max),
-        response_range=(response.range_min, response.range_max),
-        t_first_s=force.t_first_s + f_start / fs, trigger=settings.trigger, checks=settings.checks,
-        exponential_end_value=settings.exponential_end_value, taper_s=settings.force_taper_s)
+    try:
+        blocks = process_hits(
+            f, x, fs, band_Hz=settings.band_Hz, force_range=(force.range_min, force.range_max),
+            response_range=(response.range_min, response.range_max),
+            t_first_s=force.t_first_s + f_start / fs, trigger=settings.trigger,
+            checks=settings.checks, exponential_end_value=settings.exponential_end_value,
+            taper_s=settings.force_taper_s)
+    except AnalysisError as exc:
+        out.no_hits = isinstance(exc, NoHitsError)
+        warnings.append(f"{run.run_id}: {exc}")
+        return out
     for hit in blocks.hits:  # the recorder's own clipping flags count as overload too
         a = hit.trigger_index - blocks.pre_trigger_samples
         b = a + blocks.block_samples
@@ -433,8 +441,8 @@ def _impact_dict(imp: ImpactRunResult, settings: AnalysisSettings) -> dict[str, 
     hits = blocks.hits if blocks else []
     mode = s.first_mode if s else None
     d = {"force_signal": imp.force_signal, "response_signal": imp.response_signal,
-         "hits_detected": len(hits) if blocks else None,
-         "hits_used": int(sum(h.accepted for h in hits)) if blocks else None,
+         "hits_detected": len(hits) if blocks else (0 if imp.no_hits else None),
+         "hits_used": int(sum(h.accepted for h in hits)) if blocks else (0 if imp.no_hits else None),
          "rejected": [{"hit": h.hit, "reason": h.reason, "detail": h.detail}
                       for h in hits if not h.accepted],
          "estimator": settings.estimator,

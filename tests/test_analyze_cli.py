@@ -146,9 +146,9 @@ def test_estimator_and_band_options(campaign, tmp_path, capsys):
 
 
 def test_session_without_impact_runs_and_run_without_force(tmp_path, capsys):
-    from daq.store import SessionWriter
+    from analysis_sessions import DISP, FORCE, SERIES, VibrationSpec
 
-    from analysis_sessions import DISP, SERIES, VibrationSpec
+    from daq.store import SessionWriter
 
     path = tmp_path / "vib_only.h5"
     write_session(path, [VibrationSpec(20.0, 10000.0, 1e-6, 0.5, duration_s=1.0)])
@@ -170,6 +170,17 @@ def test_session_without_impact_runs_and_run_without_force(tmp_path, capsys):
     assert IMPACT_KEYS <= set(run) and run["static_stiffness_N_per_m"] is None
     assert any("without a hammer_force signal" in w for w in run["warnings"])
     assert "Traceback" not in captured.err
+
+    path = tmp_path / "no_hits.h5"     # a hammer that never struck: zero hits, not unknown
+    w = SessionWriter.create(path, rig={}, series=SERIES)
+    run = w.begin_run("impact", [FORCE, DISP], t_start_s=0.0)
+    run.append_many({"force": np.zeros(5000), "disp_nose_x": np.zeros(5000)})
+    run.end(t_end_s=1.0)
+    w.close()
+    assert main(["analyze", str(path)]) == 0
+    run = json.loads(capsys.readouterr().out)["runs"][0]
+    assert (run["hits_detected"], run["hits_used"], run["static_stiffness_N_per_m"]) == (0, 0, None)
+    assert any("no hit found" in w for w in run["warnings"])
 
 
 def test_crashed_session_is_analysed_up_to_its_commit_log(tmp_path, capsys):

@@ -542,7 +542,7 @@ class SessionWriter:
         self._drop_ballast()
         try:
             superblock.clear_status_flags(self.path)
-            superblock.fix_short_file(self.path)
+            superblock.fix_end_of_file(self.path)
             if _bytes_left(self.path) < _END_ATTRS_ROOM:
                 return   # a flush failing half-way outside SWMR would corrupt what is there
             f = h5py.File(self.path, "r+", libver=_LIBVER)
@@ -717,7 +717,13 @@ class Session:
         self._runs: dict[str, Run] = {}
         self._open_warning = ""
         self._file = self._open_file()
-        self._load()
+        try:
+            self._load()
+        except (OSError, RuntimeError, KeyError, ValueError) as exc:
+            self.close()
+            raise BadFileError(f"{path}: damaged session file, cannot read it: {_one_line(exc)}"
+                               + ("; run `rig repair` on it" if self._open_warning else "")
+                               ) from exc
 
     # ---- opening ------------------------------------------------------------------------------
     def _open_file(self) -> h5py.File:
@@ -1075,16 +1081,23 @@ class Signal:
             if not wanted:
                 return np.zeros(0, self._dataset().dtype)
             if wanted.step > 0:
-                return self._dataset()[wanted.start:wanted.stop:wanted.step]
+                return self._read(slice(wanted.start, wanted.stop, wanted.step))
             # h5py reads only forward: read the span, then walk it backwards
-            return self._dataset()[wanted[-1]:wanted[0] + 1][::-1][::-wanted.step]
+            return self._read(slice(wanted[-1], wanted[0] + 1))[::-1][::-wanted.step]
         index = int(key)
         if index < 0:
             index += n
         if not 0 <= index < n:
             raise IndexError(f"{self.run.run_id}/{self.name}: index {key} outside the "
                              f"{n} committed samples")
-        return self._dataset()[index]
+        return self._read(index)
+
+    def _read(self, key: int | slice) -> Any:
+        try:
+            return self._dataset()[key]
+        except (OSError, RuntimeError, KeyError) as exc:
+            raise BadFileError(f"{self.run.session.path}: cannot read {self.run.run_id}/"
+                               f"signals/{self.name}: {_one_line(exc)}") from exc
 
     def times(self, a: int = 0, b: int | None = None) -> np.ndarray:
         """Session times ``t_first_s + n / sample_rate_Hz`` of samples ``a..b-1`` (committed)."""
@@ -1117,22 +1130,29 @@ def validate(path: str | os.PathLike) -> list[str]:
     its HDF5 path. ``[]`` means valid. Unreadable files raise BadFileError."""
     path = Path(path)
     with open_session(path) as s:
-        f = s._file
-        problems: list[str] = []
-        if s._open_warning:
-            problems.append("/: superblock status flags set (file open for write or recorder "
-                            "died); run `rig repair`")
-        problems += _check_file_attrs(f)
-        problems += _check_runs(f)
-        problems += _check_series(f)
-        if "events" in f:
-            problems += _check_events(f["events"], "/events")
-        else:
-            problems.append("/events: missing")
-        if "can" in f:
-            problems += _check_can(f["can"])
-        if "truth" in f:
-            problems += _check_truth(f)
+        try:
+            return _problems(s._h5(), bool(s._open_warning))
+        except (OSError, RuntimeError, KeyError, ValueError) as exc:
+            raise BadFileError(f"{path}: damaged session file, cannot check it: "
+                               f"{_one_line(exc)}") from exc
+
+
+def _problems(f: h5py.File, flags_set: bool) -> list[str]:
+    problems: list[str] = []
+    if flags_set:
+        problems.append("/: superblock status flags set (file open for write or recorder "
+                        "died); run `rig repair`")
+    problems += _check_file_attrs(f)
+    problems += _check_runs(f)
+    problems += _check_series(f)
+    if "events" in f:
+        problems += _check_events(f["events"], "/events")
+    else:
+        problems.append("/events: missing")
+    if "can" in f:
+        problems += _check_can(f["can"])
+    if "truth" in f:
+        problems += _check_truth(f)
     return problems
 
 
@@ -1159,10 +1179,10 @@ def repair(path: str | os.PathLike) -> list[str]:
     if flags:
         actions.append(f"/: cleared superblock status flags 0x{flags:02x} "
                        "(the writer never closed the file)")
-        short = superblock.fix_short_file(path)
-        if short:
-            actions.append(f"/: the writer died extending the file to {short[0]} bytes, "
-                           f"{short[1]} reached the disk; made the two agree")
+        ends = superblock.fix_end_of_file(path)
+        if ends:
+            actions.append(f"/: the superblock's end of file ({ends[0]} bytes) and the file's "
+                           f"size ({ends[1]} bytes) disagreed; made them agree")
     f = _open_h5(path, swmr=False, mode="r+")
     try:
         _session_attrs(path, f)
@@ -1182,8 +1202,9 @@ def repair(path: str | os.PathLike) -> list[str]:
             log = json.loads(_as_str(f.attrs.get("repair_log", "[]")) or "[]")
             log.append({"utc": _utc_now(), "software": SOFTWARE, "actions": actions})
             f.attrs["repair_log"] = json.dumps(log)
-    except (OSError, RuntimeError) as exc:
-        raise BadFileError(f"{path}: repair failed: {_one_line(exc)}") from exc
+    except (OSError, RuntimeError, KeyError, ValueError) as exc:
+        raise BadFileError(f"{path}: repair failed, the file is damaged beyond the commit log: "
+                           f"{_one_line(exc)}") from exc
     finally:
         f.close()
     return actions

@@ -162,14 +162,20 @@ def clear_status_flags(path: str | os.PathLike) -> int:
     return sb.status_flags
 
 
-def fix_short_file(path: str | os.PathLike) -> tuple[int, int] | None:
-    """Make a file the writer died extending readable: returns (stored end, actual size) or None.
+def fix_end_of_file(path: str | os.PathLike) -> tuple[int, int] | None:
+    """Make the stored end-of-file address of a crashed file agree with its size.
 
-    A writer that fails (disk full) or dies while flushing can leave the superblock's
-    end-of-file address beyond the bytes that reached the disk, and HDF5 then refuses the file as
-    "truncated". The file is extended with a hole (zeros, no disk space on most file systems)
-    up to the stored end; where even that is refused (a file-size limit), the stored end is
-    lowered to the actual size instead. Only for crashed files -- never for a file cut short.
+    Returns ``(stored end, actual size)`` when they differed, else None. Two cases:
+
+    - stored end beyond the size: the writer died (or the disk filled) while extending the file,
+      and HDF5 refuses it as "truncated". The file is extended with a hole (zeros, no disk space
+      on most file systems) up to the stored end; where even that is refused (a file-size
+      limit), the stored end is lowered to the size instead.
+    - stored end before the size: the writer died after writing new objects but before the
+      superblock learnt of them ("len not positive after adjustment for EOA"); the stored end is
+      raised to the size (what ``h5clear --increment=0`` does).
+
+    Only for crashed files -- never for a file that was cut short.
     """
     path = Path(path)
     sb = read_superblock(path)
@@ -177,10 +183,13 @@ def fix_short_file(path: str | os.PathLike) -> tuple[int, int] | None:
         return None
     stored_end = sb.base_address + sb.eof_address
     actual = path.stat().st_size
-    if stored_end <= actual:
+    if stored_end == actual:
         return None
-    try:
-        os.truncate(path, stored_end)
-    except OSError:
-        _rewrite(path, sb, eof_address=actual - sb.base_address)
+    if stored_end > actual:
+        try:
+            os.truncate(path, stored_end)
+            return stored_end, actual
+        except OSError:
+            pass
+    _rewrite(path, sb, eof_address=actual - sb.base_address)
     return stored_end, actual

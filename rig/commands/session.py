@@ -4,13 +4,13 @@ from __future__ import annotations
 import math
 import time
 from collections import Counter
-from datetime import datetime, timezone
+from datetime import UTC, datetime
 from pathlib import Path
 from typing import Any
 
 import typer
 
-from rig.console import console, err_console
+from rig.console import console
 
 
 def register(app: typer.Typer) -> None:
@@ -38,13 +38,12 @@ def register(app: typer.Typer) -> None:
         from daq.store import validate as validate_file
         problems = validate_file(path)
         if not problems:
-            console.print(f"{path}: valid {FORMAT} version {FORMAT_VERSION}", highlight=False,
-                          markup=False)
+            typer.echo(f"{path}: valid {FORMAT} version {FORMAT_VERSION}")
             return 0
         for problem in problems:
-            console.print(problem, highlight=False, markup=False, soft_wrap=True)
-        err_console.print(f"error: {path}: {len(problems)} problem"
-                          f"{'s' if len(problems) > 1 else ''}", highlight=False, markup=False)
+            typer.echo(problem)
+        typer.echo(f"error: {path}: {len(problems)} problem{'s' if len(problems) > 1 else ''}",
+                   err=True)
         return 2
 
     @app.command("repair")
@@ -55,12 +54,12 @@ def register(app: typer.Typer) -> None:
         from daq.store import repair as repair_file
         actions = repair_file(path)
         if not actions:
-            console.print(f"{path}: healthy, nothing to repair", highlight=False, markup=False)
+            typer.echo(f"{path}: healthy, nothing to repair")
             return 0
         for action in actions:
-            console.print(action, highlight=False, markup=False, soft_wrap=True)
-        console.print(f"{path}: repaired ({len(actions)} change{'s' if len(actions) > 1 else ''}"
-                      ", recorded in its repair_log attribute)", highlight=False, markup=False)
+            typer.echo(action)
+        typer.echo(f"{path}: repaired ({len(actions)} change{'s' if len(actions) > 1 else ''}, "
+                   "recorded in its repair_log attribute)")
         return 0
 
 
@@ -71,10 +70,17 @@ def _fmt(value: float, spec: str = ".6g", none: str = "-") -> str:
     return format(value, spec)
 
 
+def _wide_console() -> Any:
+    """The shared console on a terminal; into a pipe or file, wide enough not to cut cells."""
+    from rich.console import Console
+    return console if console.is_terminal else Console(width=max(console.width, 160))
+
+
 def _print_summary(s: Any) -> None:
     from rich.table import Table
+    console = _wide_console()
     a = s.attrs
-    t0 = datetime.fromtimestamp(a.get("t0_ns", 0) / 1e9, tz=timezone.utc)
+    t0 = datetime.fromtimestamp(a.get("t0_ns", 0) / 1e9, tz=UTC)
     head = Table(title=f"session {s.path}", show_header=False, title_justify="left")
     head.add_column(style="bold")
     head.add_column()
@@ -159,14 +165,14 @@ def _levels(sig: Any) -> tuple[float, float]:
     n = len(sig)
     if n == 0:
         return math.nan, math.nan
-    last = np.asarray(sig[max(0, n - int(round(sig.sample_rate_Hz))):n], dtype=np.float64)
+    last = np.asarray(sig[max(0, n - round(sig.sample_rate_Hz)):n], dtype=np.float64)
     return float(np.sqrt(np.mean(last ** 2))), float(np.max(np.abs(last)))
 
 
 def _live_table(s: Any) -> Any:
     from rich.table import Table
     status = s.attrs.get("exit_status")
-    table = Table(title=f"{s.path}  —  {'exit status ' + status if status else 'recording'}",
+    table = Table(title=f"{'exit status ' + status if status else 'recording'}: {s.path.name}",
                   title_justify="left")
     for col in ("run", "signal", "unit", "samples", "duration s", "RMS (1 s)", "peak (1 s)"):
         table.add_column(col, justify="left" if col in ("run", "signal", "unit") else "right")
@@ -192,7 +198,7 @@ def _follow(path: Path, interval: float) -> int:
     from rich.live import Live
 
     from daq.store import open_session
-    with open_session(path, follow=True) as s, Live(_live_table(s), console=console,
+    with open_session(path, follow=True) as s, Live(_live_table(s), console=_wide_console(),
                                                      refresh_per_second=4) as live:
         try:
             while "exit_status" not in s.attrs:

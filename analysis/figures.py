@@ -154,49 +154,55 @@ def residuals_figure(temperature_C: np.ndarray, residuals: Mapping[str, np.ndarr
 
 # ---- vibration ------------------------------------------------------------------------------
 
-def vibration_trend_figure(signal: str, unit: str,
-                           curves: Mapping[float, tuple[np.ndarray, np.ndarray, np.ndarray]]
-                           ) -> Figure:
-    """RMS and peak-to-peak of one signal against temperature, one line per speed.
+def vibration_trend_figure(signals: Mapping[str, tuple[str, Mapping[float, tuple]]]) -> Figure:
+    """RMS and peak-to-peak against temperature: a row per signal, one line per speed.
 
-    ``curves``: speed_rpm -> (temperature_C, rms, peak_to_peak) in the signal's SI unit.
+    ``signals``: name -> (unit, {speed_rpm: (temperature_C, rms, peak_to_peak)}), SI units.
     """
-    factor, shown = _display_unit(unit)
-    figure, axes = _figure(3.0, 1, 2)
-    for speed, (t, rms, p2p) in sorted(curves.items()):
-        for ax, values in ((axes[0, 0], rms), (axes[0, 1], p2p)):
-            ax.plot(t, np.asarray(values, dtype=float) * factor, "o-", ms=4,
-                    label=f"{speed:g} rpm")
-    for ax, name in ((axes[0, 0], "RMS"), (axes[0, 1], "peak-to-peak")):
+    figure, axes = _figure(1.0 + 2.3 * len(signals), len(signals), 2)
+    for row, (signal, (unit, curves)) in enumerate(signals.items()):
+        factor, shown = _display_unit(unit)
+        for speed, (t, rms, p2p) in sorted(curves.items()):
+            for ax, values in ((axes[row, 0], rms), (axes[row, 1], p2p)):
+                ax.plot(t, np.asarray(values, dtype=float) * factor, "o-", ms=4,
+                        label=f"{speed:g} rpm")
+        for ax, name in ((axes[row, 0], "RMS"), (axes[row, 1], "peak-to-peak")):
+            ax.set_ylabel(f"{name} ({shown})")
+            ax.set_title(f"{signal}: {name}", fontsize=9)
+            ax.grid(alpha=0.3)
+            ax.legend(fontsize=7)
+    for ax in axes[-1]:
         ax.set_xlabel("bearing temperature (°C)")
-        ax.set_ylabel(f"{name} ({shown})")
-        ax.set_title(f"{signal}: {name}", fontsize=10)
-        ax.grid(alpha=0.3)
-        ax.legend(fontsize=8)
     return figure
 
 
-def spectrum_figure(curves: Sequence[tuple[str, np.ndarray, np.ndarray]], unit: str,
+def spectrum_figure(panels: Sequence[tuple[str, str, Sequence[tuple[str, np.ndarray, np.ndarray]]]],
                     defect_lines_Hz: Mapping[str, float], title: str,
                     f_max_Hz: float | None = None) -> Figure:
-    """Amplitude spectra (label, frequencies_Hz, amplitude) with the bearing's defect lines."""
-    factor, shown = _display_unit(unit)
-    figure, axes = _figure(3.2)
-    ax = axes[0, 0]
-    top = f_max_Hz or max(float(np.max(f)) for _, f, _ in curves)
-    for label, f, a in curves:
-        f = np.asarray(f)
-        keep = (f > 0) & (f <= top)
-        ax.semilogy(f[keep], np.maximum(np.asarray(a)[keep] * factor, 1e-30), lw=0.7, label=label)
-    for key, value in defect_lines_Hz.items():
-        name, colour = DEFECT_STYLES.get(key, (key, "#777777"))
-        if value is not None and np.isfinite(value) and value <= top:
-            ax.axvline(value, color=colour, lw=1.0, ls="--", label=f"{name} {value:.1f} Hz")
-    ax.set_xlabel("frequency (Hz)")
-    ax.set_ylabel(f"amplitude spectral density ({shown})")
-    ax.set_title(title, fontsize=10)
-    ax.legend(fontsize=7, ncol=4, loc="upper right")
-    ax.grid(alpha=0.3)
+    """Amplitude spectra with the bearing's defect lines: a panel per signal.
+
+    ``panels``: (signal, unit, [(label, frequencies_Hz, amplitude), ...]).
+    """
+    figure, axes = _figure(0.8 + 2.2 * len(panels), len(panels), 1, sharex=True)
+    for row, (signal, unit, curves) in enumerate(panels):
+        ax = axes[row, 0]
+        factor, shown = _display_unit(unit)
+        top = f_max_Hz or max(float(np.max(f)) for _, f, _ in curves)
+        for label, f, a in curves:
+            f = np.asarray(f)
+            keep = (f > 0) & (f <= top)
+            ax.semilogy(f[keep], np.maximum(np.asarray(a)[keep] * factor, 1e-30), lw=0.7,
+                        label=label)
+        for key, value in defect_lines_Hz.items():
+            name, colour = DEFECT_STYLES.get(key, (key, "#777777"))
+            if value is not None and np.isfinite(value) and value <= top:
+                ax.axvline(value, color=colour, lw=1.0, ls="--",
+                           label=f"{name} {value:.1f} Hz" if row == 0 else None)
+        ax.set_ylabel(f"{signal}\n({shown})", fontsize=8)
+        ax.grid(alpha=0.3)
+        ax.legend(fontsize=6, ncol=4, loc="upper right")
+    axes[0, 0].set_title(title, fontsize=10)
+    axes[-1, 0].set_xlabel("frequency (Hz)")
     return figure
 
 

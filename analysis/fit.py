@@ -512,19 +512,28 @@ def compare(explanations: Sequence[Explanation], data: StiffnessData, *,
 
 
 def _verdict(fits: Sequence[ModelFit]) -> tuple[str | None, str]:
-    ranked = [f for f in fits if f.aicc is not None]
-    if not ranked:
-        return None, "too few points to compare the explanations (AICc needs n > p + 1)"
-    ranked.sort(key=lambda f: f.aicc)
+    """The preferred explanation by AICc, or by AIC when some have too few points for AICc."""
+    if not fits:
+        return None, "no explanation was fitted"
+    use_aicc = all(f.aicc is not None for f in fits)
+    criterion = "AICc" if use_aicc else "AIC"
+
+    def score(f: ModelFit) -> float:
+        return f.aicc if use_aicc else f.chi2 + 2 * len(f.free_names)
+
+    ranked = sorted(fits, key=score)
     best = ranked[0]
     adequate = best.p_value is None or best.p_value >= 1e-3
     if len(ranked) == 1:
-        return best.name, f"only {best.name} could be ranked"
-    gap = ranked[1].aicc - best.aicc
-    strength = ("decisively" if gap > 10 else "clearly" if gap >= 4 else "not clearly")
-    text = (f"the data {'support' if gap >= 4 else 'slightly favour'} {best.name} "
-            f"{strength if gap >= 4 else ''} over {ranked[1].name} (AICc lower by {gap:.1f})")
-    text = " ".join(text.split())
+        return best.name, f"only {best.name} was fitted"
+    gap = score(ranked[1]) - score(best)
+    if gap >= 4:
+        strength = "decisively" if gap > 10 else "clearly"
+        text = f"the data support {best.name} {strength} over {ranked[1].name}"
+    else:
+        text = f"the data slightly favour {best.name} over {ranked[1].name}, not clearly"
+    text += f" ({criterion} lower by {gap:.1f}"
+    text += ")" if use_aicc else "; too few points for the small-sample AICc)"
     if not adequate:
         text += (f"; but even {best.name} misses the points beyond their intervals "
                  f"(chi^2/dof = {best.reduced_chi2:.2g})")

@@ -497,6 +497,7 @@ def _vibration_sections(inputs: ReportInputs) -> list[Section]:
           fmt(_velocity(result, p.run_id, p.signal)) if p.role == "acceleration"
           else "n/a (not an acceleration)"]
          for p in points]))
+    signals = {}
     for signal in dict.fromkeys(p.signal for p in points):
         chosen = [p for p in points if p.signal == signal]
         curves = {}
@@ -507,9 +508,11 @@ def _vibration_sections(inputs: ReportInputs) -> list[Section]:
             if len(t_rms) and np.array_equal(t_rms, t_p2p):
                 curves[speed] = (t_rms, rms, p2p)
         if curves:
-            section.blocks.append(ReportFigure(
-                f"{signal} ({chosen[0].role}): RMS and peak-to-peak against bearing temperature",
-                figs.vibration_trend_figure(signal, chosen[0].unit, curves)))
+            signals[signal] = (chosen[0].unit, curves)
+    if signals:
+        section.blocks.append(ReportFigure(
+            "RMS and peak-to-peak of every signal against bearing temperature, one line per speed",
+            figs.vibration_trend_figure(signals)))
     changes = result.get("vibration_change") or []
     section.blocks.append(Table(
         "Vibration change between temperatures (rig analyze)",
@@ -524,22 +527,23 @@ def _vibration_sections(inputs: ReportInputs) -> list[Section]:
     sections = [section]
     spectra = Section("Spectra with the bearing's defect lines", "spectra", level=3)
     if inputs.spectra:
-        groups: dict[tuple[float, str], list[Spectrum]] = {}
-        for sp in inputs.spectra:
-            groups.setdefault((sp.speed_rpm, sp.signal), []).append(sp)
-        for (speed, signal), group in sorted(groups.items()):
-            group = sorted(group, key=lambda sp: -math.inf if sp.temperature_C is None
-                           else sp.temperature_C)
-            shown = [group[i] for i in sorted({0, len(group) // 2, len(group) - 1})]
-            curves = [(f"{fmt(sp.temperature_C, 3)} °C ({sp.run_id})", sp.frequencies_Hz,
-                       sp.amplitude) for sp in shown]
+        for speed in sorted({sp.speed_rpm for sp in inputs.spectra}):
+            panels = []
+            at_speed = [sp for sp in inputs.spectra if sp.speed_rpm == speed]
+            for signal in dict.fromkeys(sp.signal for sp in at_speed):
+                group = sorted((sp for sp in at_speed if sp.signal == signal),
+                               key=lambda sp: -math.inf if sp.temperature_C is None
+                               else sp.temperature_C)
+                shown = [group[i] for i in sorted({0, len(group) // 2, len(group) - 1})]
+                panels.append((signal, shown[0].unit,
+                               [(f"{fmt(sp.temperature_C, 3)} °C ({sp.run_id})",
+                                 sp.frequencies_Hz, sp.amplitude) for sp in shown]))
+            f_top = min(float(np.max(at_speed[0].frequencies_Hz)), 4000.0)
             spectra.blocks.append(ReportFigure(
-                f"Amplitude spectral density of {signal} at {speed:g} rpm, coldest to warmest run; "
-                "dashed: shaft, cage, ball pass and ball spin frequencies of the bearing",
-                figs.spectrum_figure(curves, shown[0].unit, shown[0].defect_lines_Hz,
-                                     f"{signal} at {speed:g} rpm",
-                                     f_max_Hz=min(float(np.max(shown[0].frequencies_Hz)),
-                                                  4000.0))))
+                f"Amplitude spectral densities at {speed:g} rpm, a panel per signal, coldest to "
+                "warmest run; dashed: shaft, cage, ball pass and ball spin frequencies",
+                figs.spectrum_figure(panels, at_speed[0].defect_lines_Hz,
+                                     f"Spectra at {speed:g} rpm", f_max_Hz=f_top)))
         keys = list(inputs.spectra[0].defect_lines_Hz)
         rows = []
         for speed in sorted({sp.speed_rpm for sp in inputs.spectra}):

@@ -7,6 +7,8 @@ falls and saturates as the bearing closes.
 """
 from __future__ import annotations
 
+from html.parser import HTMLParser
+
 import numpy as np
 
 from analysis.report import ImpactDetail, Spectrum
@@ -118,3 +120,85 @@ def spectrum(run: dict, signal: str, lines: dict[str, float]) -> Spectrum:
     unit = run["signals"][signal]["unit"] + "/√Hz"
     return Spectrum(run["run_id"], signal, unit, run["speed_rpm"], run["temperature_C"], f,
                     amplitude, dict(lines))
+
+
+class ParsedReport(HTMLParser):
+    """Images, tables (rows of cell texts), visible text and external references of a page."""
+
+    def __init__(self) -> None:
+        super().__init__()
+        self.images: list[dict] = []
+        self.tables: list[dict] = []
+        self.text: list[str] = []
+        self.external: list[str] = []
+        self._cell: list[str] | None = None
+        self._row: list[str] | None = None
+        self._caption = False
+        self._in_style = False
+
+    def handle_starttag(self, tag, attrs):
+        attrs = dict(attrs)
+        if tag == "img":
+            self.images.append(attrs)
+        if tag in ("script", "link", "iframe") or (tag == "a" and not attrs.get("href", "#")
+                                                   .startswith("#")):
+            self.external.append(tag)
+        if tag == "table":
+            self.tables.append({"caption": "", "header": [], "rows": []})
+        elif tag == "tr":
+            self._row = []
+        elif tag in ("td", "th"):
+            self._cell = []
+        elif tag == "caption":
+            self._caption = True
+        elif tag == "style":
+            self._in_style = True
+
+    def handle_endtag(self, tag):
+        if tag in ("td", "th") and self._cell is not None:
+            self._row.append("".join(self._cell).strip())
+            self._cell = None
+        elif tag == "tr" and self._row is not None:
+            table = self.tables[-1]
+            (table["rows"] if table["header"] else table["header"]).extend(
+                [self._row] if table["header"] else self._row)
+            self._row = None
+        elif tag == "caption":
+            self._caption = False
+        elif tag == "style":
+            self._in_style = False
+
+    def handle_data(self, data):
+        if self._in_style:
+            return
+        self.text.append(data)
+        if self._cell is not None:
+            self._cell.append(data)
+        if self._caption:
+            self.tables[-1]["caption"] += data
+
+
+def parse_report(page: str) -> ParsedReport:
+    parsed = ParsedReport()
+    parsed.feed(page)
+    return parsed
+
+
+def assert_complete(parsed: ParsedReport, n_figures: int | None = None) -> None:
+    """Every figure embedded as PNG, nothing fetched from elsewhere, every table filled, no nan."""
+    import base64
+    import re
+
+    if n_figures is not None:
+        assert len(parsed.images) == n_figures
+    for image in parsed.images:
+        prefix = "data:image/png;base64,"
+        assert image["src"].startswith(prefix)
+        assert base64.b64decode(image["src"][len(prefix):])[:8] == b"\x89PNG\r\n\x1a\n"
+        assert image.get("alt")
+    assert parsed.external == []
+    for table in parsed.tables:
+        assert table["caption"] and table["header"] and table["rows"], table["caption"]
+        for row in table["rows"]:
+            assert len(row) == len(table["header"]) and all(row), (table["caption"], row)
+    assert not re.search(r"\bnan\b|\binf\b", " ".join(parsed.text), re.IGNORECASE)

@@ -3,73 +3,17 @@ from __future__ import annotations
 
 import base64
 import re
-from html.parser import HTMLParser
 
 import numpy as np
 import pytest
-
 import report_fixtures as rf
+from report_fixtures import ParsedReport
+
 from analysis import fit, report
 from analysis.datasets import paper_figures
 
 DEFECT_LINES_5000 = {"shaft_Hz": 83.33, "cage_Hz": 36.27, "bpfo_Hz": 616.7, "bpfi_Hz": 800.0,
                      "bsf_Hz": 305.8}
-
-
-class ParsedReport(HTMLParser):
-    """Images, tables (rows of cell texts), visible text and external references of a page."""
-
-    def __init__(self) -> None:
-        super().__init__()
-        self.images: list[dict] = []
-        self.tables: list[dict] = []
-        self.text: list[str] = []
-        self.external: list[str] = []
-        self._cell: list[str] | None = None
-        self._row: list[str] | None = None
-        self._caption = False
-        self._in_style = False
-
-    def handle_starttag(self, tag, attrs):
-        attrs = dict(attrs)
-        if tag == "img":
-            self.images.append(attrs)
-        if tag in ("script", "link", "iframe") or (tag == "a" and not attrs.get("href", "#")
-                                                   .startswith("#")):
-            self.external.append(tag)
-        if tag == "table":
-            self.tables.append({"caption": "", "header": [], "rows": []})
-        elif tag == "tr":
-            self._row = []
-        elif tag in ("td", "th"):
-            self._cell = []
-        elif tag == "caption":
-            self._caption = True
-        elif tag == "style":
-            self._in_style = True
-
-    def handle_endtag(self, tag):
-        if tag in ("td", "th") and self._cell is not None:
-            self._row.append("".join(self._cell).strip())
-            self._cell = None
-        elif tag == "tr" and self._row is not None:
-            table = self.tables[-1]
-            (table["rows"] if table["header"] else table["header"]).extend(
-                [self._row] if table["header"] else self._row)
-            self._row = None
-        elif tag == "caption":
-            self._caption = False
-        elif tag == "style":
-            self._in_style = False
-
-    def handle_data(self, data):
-        if self._in_style:
-            return
-        self.text.append(data)
-        if self._cell is not None:
-            self._cell.append(data)
-        if self._caption:
-            self.tables[-1]["caption"] += data
 
 
 def _comparison(result: dict) -> fit.Comparison:
@@ -109,9 +53,9 @@ def full(tmp_path_factory):
 
 def test_every_figure_is_embedded_as_png(full) -> None:
     _, built, parsed, _ = full
-    # impact runs: hits and FRF each (8 with a stiffness); trend and residuals; 2 vibration
-    # signals; 2 spectra; the paper comparison
-    assert len(built.figures) == 2 * 9 + 2 + 2 + 2 + 1
+    # hits and FRF of each of the 9 impact runs with a stiffness; trend and residuals; one
+    # vibration figure; a spectra figure per speed (2); the paper comparison
+    assert len(built.figures) == 2 * 9 + 2 + 1 + 2 + 1
     assert len(parsed.images) == len(built.figures)
     for image in parsed.images:
         prefix = "data:image/png;base64,"

@@ -50,7 +50,7 @@ def load_dbc(source: str | Path, *, is_text: bool = False):
         raise BadFileError(f"cannot read CAN database {where}: {exc.strerror or exc}") from None
     try:
         return cantools.database.load_string(text, database_format="dbc", strict=True)
-    except Exception as exc:  # cantools raises several parser error types
+    except Exception as exc:  # noqa: BLE001 - cantools' parsers raise many error types
         first_line = str(exc).strip().splitlines()[0] if str(exc).strip() else type(exc).__name__
         raise BadFileError(f"{where} is not a valid DBC database: {first_line}") from None
 

@@ -37,10 +37,10 @@ import math
 import selectors
 import socket
 import time
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from importlib import resources
 from pathlib import Path
-from collections.abc import Callable
 from typing import Any, Protocol
 
 import numpy as np
@@ -150,7 +150,7 @@ class RigBus:
             self.database = cantools.database.load_string(self.dbc_text, database_format="dbc")
         except OSError as exc:
             raise BadFileError(f"cannot read CAN database {path}: {exc.strerror or exc}") from None
-        except Exception as exc:  # cantools' parser errors
+        except Exception as exc:  # noqa: BLE001 - cantools' parsers raise many error types
             raise BadFileError(f"{path} is not a valid DBC database: {exc}") from None
         self.dbc_path = path
         self.provider = provider

@@ -506,6 +506,7 @@ class CanSource(BaseSource):
         a :class:`ConfigError`.
         """
         import can
+        from cantools.database.errors import EncodeError
 
         requested = [(role, value) for role, value in
                      (("setpoint_temperature", temperature_C), ("speed_command", speed_rpm))
@@ -521,7 +522,7 @@ class CanSource(BaseSource):
             values = {s.name: (value if s is signal else (s.initial or 0)) for s in message.signals}
             try:
                 data = message.encode(values, scaling=True, strict=True)
-            except Exception as exc:  # cantools EncodeError: out of range
+            except EncodeError as exc:  # out of the DBC's range
                 raise ConfigError(f"{message.name}.{signal.name} = {value}: {exc}") from None
             frame = can.Message(arbitration_id=message.frame_id, data=data,
                                 is_extended_id=bool(message.is_extended_frame))

@@ -116,3 +116,24 @@ def test_defect_lines_from_the_bearing_model():
     assert lines["bpfi_Hz"] == pytest.approx(800.0, rel=2e-3)
     assert lines["bsf_Hz"] == pytest.approx(305.8, rel=3e-3)
     assert defect_lines("B7007C", 0.0)[0] is None
+
+
+def test_memory_does_not_grow_with_the_record():
+    """Peak traced memory of a 4x longer stream stays that of the short one (chunks of 2^18)."""
+    import tracemalloc
+
+    def stream(n_chunks: int):
+        rng = np.random.default_rng(0)
+        for _ in range(n_chunks):
+            yield rng.standard_normal(1 << 18).astype(np.float32)
+
+    peaks = []
+    for n_chunks in (8, 32):
+        tracemalloc.start()
+        r = vibration_metrics(stream(n_chunks), FS, n_samples=n_chunks << 18,
+                              quantity="acceleration", speed_rpm=5000.0)
+        peaks.append(tracemalloc.get_traced_memory()[1])
+        tracemalloc.stop()
+        assert r.n_samples == n_chunks << 18
+    assert peaks[1] < 1.2 * peaks[0]
+    assert peaks[1] < 60e6          # a few chunk-sized buffers, whatever the record length

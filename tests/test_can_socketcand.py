@@ -13,7 +13,7 @@ from collections import defaultdict
 
 import numpy as np
 import pytest
-from can_helpers import frames_in_log, read_log, start_server, stop_process
+from can_helpers import ROOT, frames_in_log, read_log, start_server, stop_process
 
 from daq.sources import open_source
 from rigsim.errors import DriverError
@@ -235,3 +235,76 @@ def test_serve_can_rejects_a_bad_test_aid_in_one_line(capsys):
     assert main(["serve-can", "--drop-every", "1"]) == 2
     err = capsys.readouterr().err.strip()
     assert err.startswith("error: drop_every = 1: give 0") and "\n" not in err
+
+
+# ---- end to end: rig serve-can and rig acquire --source can as two processes ----------------
+@pytest.fixture(scope="module")
+def acquired(tmp_path_factory):
+    """``rig acquire --source can --interface socketcand`` recording 3 s from ``rig serve-can``
+    (every 4th frame dropped, a bus-off 1.5 s after the recorder connected)."""
+    import subprocess
+    import sys
+
+    where = tmp_path_factory.mktemp("acquire")
+    log, out = where / "server.jsonl", where / "session.h5"
+    proc, port = start_server("--drop-every", "4", "--bus-off-at", "1.5", "--duration", "60",
+                              log=log)
+    try:
+        result = subprocess.run(
+            [sys.executable, "-m", "rig.cli", "acquire", "--source", "can", "--interface",
+             "socketcand", "--channel", "vcan0", "--bus-option", "host=127.0.0.1",
+             "--bus-option", f"port={port}", "--duration", "3", "--out", str(out)],
+            cwd=ROOT, capture_output=True, text=True, timeout=90)
+    finally:
+        stop_process(proc)
+    assert result.returncode == 0, result.stderr[-2000:]
+    return out, read_log(log)
+
+
+def test_acquire_records_the_values_and_frames_the_server_sent(acquired):
+    from daq.store import open_session, validate
+
+    path, log = acquired
+    assert validate(path) == []
+    with open_session(path) as session:
+        assert session.attrs["exit_status"] == "success"
+        t0_s = session.attrs["t0_ns"] / 1e9
+        sent = {(round(float(r["t"]) - t0_s, 6), name): value
+                for r in frames_in_log(log, "sent") for name, value in r["signals"].items()}
+        assert set(session.series_names) == {"bearing_temp_front", "bearing_temp_rear",
+                                             "ambient_temp", "spindle_speed", "heater_power"}
+        for name in session.series_names:
+            t_s, values = session.series_arrays(name)
+            assert len(t_s) >= 10, name
+            assert all(v == sent[round(t, 6), name] for t, v in zip(t_s, values)), name
+        assert session.series("bearing_temp_front").attrs["role"] == "bearing_temperature"
+        frames = session.can_frames()
+        assert session.can_dbc == (ROOT / "rigsim" / "rigs" / "rig.dbc").read_text()
+        one_series_per_message = ("bearing_temp_front", "ambient_temp", "spindle_speed",
+                                  "heater_power")
+        n_decoded = sum(len(session.series_arrays(n)[0]) for n in one_series_per_message)
+    assert np.count_nonzero(frames["is_error"] == 0) == n_decoded  # every frame kept raw
+    assert frames["arbitration_id"][frames["is_error"] == 1].tolist() == [0x40, 0x100]
+
+
+@pytest.mark.xfail(reason="daq/recorder.py holds the events of a source without signal "
+                          "channels (CAN) in held_events and never writes them", strict=False)
+def test_acquire_writes_the_gap_and_bus_error_events(acquired):
+    from daq.store import open_session
+
+    path, log = acquired
+    with open_session(path) as session:
+        events = session.events()
+        frames = session.can_frames()
+        t0_s = session.attrs["t0_ns"] / 1e9
+    data = frames[frames["is_error"] == 0]
+    gaps = events[events["kind"] == "gap"]
+    for name in ("RIG_BEARING_TEMP", "RIG_AMBIENT", "RIG_SPINDLE", "RIG_HEATER"):
+        mine = [r for r in frames_in_log(log) if r["name"] == name]
+        t = data["t_s"][data["arbitration_id"] == mine[0]["id"]]
+        withheld = [r for r in mine if r["status"] != "sent"
+                    and t.min() < float(r["t"]) - t0_s < t.max()]
+        assert len(withheld) >= 5
+        assert gaps[gaps["channel"] == name]["value"].sum() == len(withheld), name
+    notes = events[events["kind"] == "bus_error"]["note"].tolist()
+    assert notes == ["error frame: bus-off", "error frame: controller restarted"]

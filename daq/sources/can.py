@@ -221,8 +221,9 @@ class CanSource(BaseSource):
                                   "or python-can's config file") from None
             raise ConfigError(f"unknown CAN interface {given['interface']!r}: python-can knows "
                               f"{', '.join(sorted(can.VALID_INTERFACES))}") from None
-        except (ValueError, TypeError) as exc:
-            raise ConfigError(f"CAN bus option: {exc}") from None
+        except (ValueError, TypeError) as exc:  # python-can's checks of port, timing, state
+            options = " ".join(f"{k}={v!r}" for k, v in given.items()) or "(none given)"
+            raise ConfigError(f"CAN bus configuration {options}: {exc}") from None
         if config.get("interface") is None:
             raise ConfigError("no CAN interface given: pass --interface, set CAN_INTERFACE or "
                               "python-can's config file")

@@ -159,6 +159,12 @@ def test_a_server_restart_is_survived_with_a_gap(tmp_path):
     source = _source(port, silence_timeout_s=0.5, reconnect_interval_s=0.1)
     restarted = None
     try:
+        wrong = open_source("can", interface="socketcand", channel="vcan9",
+                            bus_options={"host": "127.0.0.1", "port": str(port)})
+        with pytest.raises(DriverError) as error:  # the server serves vcan0 only
+            wrong.start(T0_NS)
+        assert str(error.value) == (f"cannot open CAN bus socketcand at 127.0.0.1:{port}: "
+                                    "Expected '< ok >' got: '< error could not open bus vcan9 >'")
         source.start(T0_NS)
         before = _record(source, 1.0)
         stop_process(proc)

@@ -267,12 +267,18 @@ class Recorder:
     def _session(self, plan_dict: dict, n_units: int):
         return _SessionContext(self, plan_dict, n_units)
 
-    def _open(self, plan_dict: dict) -> None:
+    def check_ready(self) -> None:
+        """Refuse at once what would stop the session at its start: an existing output file
+        (without ``overwrite``), a missing directory, a disk below the free-space margin."""
         if self.path.exists() and not self.overwrite:
             raise ConfigError(f"{self.path}: exists already; refusing to overwrite it "
                               "(give --overwrite)")
         if not self.path.parent.is_dir():
             raise ConfigError(f"{self.path.parent}: no such directory for the output file")
+        self._check_disk()
+
+    def _open(self, plan_dict: dict) -> None:
+        self.check_ready()
         series = [SeriesSpec(name=c.name, role=c.role, unit=c.unit, location=c.location,
                              sensor=c.sensor, source=c.source)
                   for c in self._channels.values() if c.kind == SERIES]
@@ -280,7 +286,6 @@ class Recorder:
         description = self._rig_description or self._describe()
         bearing = self._bearing or str(description.get("bearing") or
                                        getattr(self.sources[0], "bearing", "B7007C"))
-        self._check_disk()
         t0_ns = time.time_ns()
         started = []
         try:

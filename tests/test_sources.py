@@ -276,9 +276,8 @@ def test_nidaqmx_reads_counters_scaling_and_overflow(tmp_path: Path) -> None:
 def test_nidaqmx_without_the_driver_says_so(tmp_path: Path, monkeypatch) -> None:
     (tmp_path / "ni.toml").write_text(NI)
     monkeypatch.setitem(sys.modules, "nidaqmx", None)  # as if not installed
-    source = open_source("nidaqmx", config_path=str(tmp_path / "ni.toml"))
     with pytest.raises(DriverError) as info:
-        source.start(0)
+        open_source("nidaqmx", config_path=str(tmp_path / "ni.toml"))
     assert str(info.value).startswith("the nidaqmx source needs the nidaqmx package")
     assert "\n" not in str(info.value)
 

@@ -161,6 +161,7 @@ class NidaqmxSource(BaseSource):
         self.config = load_config(config_path)
         self.bearing = self.config["bearing"]
         self._driver = driver
+        self._load_driver()  # no driver: say so now, in one line
         self._task = None
         self._counter = 0
         self._flags = 0

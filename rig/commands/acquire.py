@@ -83,6 +83,7 @@ def register(app: typer.Typer) -> None:
         recorder = Recorder([the_source], out, overwrite=overwrite,
                             min_free_bytes=min_free_mb * 1e6, live=display.live,
                             prompt=display.prompt, progress=display.progress)
+        recorder.check_ready()  # before the display: a refusal is one line
         with _stop_on_signals(recorder), display.running(out):
             if the_plan is not None:
                 summary = recorder.record_plan(the_plan)
@@ -153,17 +154,32 @@ class _Display:
     def __init__(self, quiet: bool):
         self.quiet = quiet
         self._progress = None
+        self._context = None
+        self._title = "recording"
         self._fraction = 0.0
         self._message = ""
         self._status = None
 
     def running(self, out: Path):
-        if self.quiet:
-            return _NullContext(lambda fraction, message: None)
-        return _Wrapped(self, progress_callback(f"recording {out.name}"))
+        """The display's lifetime; the bar itself appears with the first progress, once the
+        session is recording (a refusal at the start stays one line)."""
+        self._title = f"recording {out.name}"
+        return self
+
+    def __enter__(self):
+        return self
+
+    def __exit__(self, *exc):
+        if self._context is not None:
+            context, self._context, self._progress = self._context, None, None
+            context.__exit__(*exc)
+        return False
 
     def progress(self, fraction: float, message: str) -> None:
         self._fraction, self._message = fraction, message
+        if self._progress is None and not self.quiet:
+            self._context = progress_callback(self._title)
+            self._progress = self._context.__enter__()
         self._draw()
 
     def live(self, status) -> None:
@@ -197,30 +213,6 @@ class _Display:
             if s.samples_lost:
                 text += f" | LOST {s.samples_lost} samples in {s.n_gaps} gaps"
         self._progress(self._fraction, text)
-
-
-class _Wrapped:
-    def __init__(self, display: _Display, context):
-        self.display, self.context = display, context
-
-    def __enter__(self):
-        self.display._progress = self.context.__enter__()
-        return self.display.progress
-
-    def __exit__(self, *exc):
-        self.display._progress = None
-        return self.context.__exit__(*exc)
-
-
-class _NullContext:
-    def __init__(self, value):
-        self.value = value
-
-    def __enter__(self):
-        return self.value
-
-    def __exit__(self, *exc):
-        return False
 
 
 class _stop_on_signals:

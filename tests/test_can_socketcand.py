@@ -168,14 +168,18 @@ def test_a_server_restart_is_survived_with_a_gap(tmp_path):
         source.start(T0_NS)
         before = _record(source, 1.0)
         stop_process(proc)
+        cpu_s, wall_s = time.process_time(), time.monotonic()
+        after = _record(source, 1.0)  # nobody listens: python-can's client would spin here
+        cpu_fraction = (time.process_time() - cpu_s) / (time.monotonic() - wall_s)
         restarted, _ = start_server("--duration", "20", "--seed", "1", log=log2, port=port)
-        after = _record(source, 8.0, until=lambda got: any(
+        _record(source, 8.0, got=after, until=lambda got: any(
             e.kind == "gap" for e in got["events"]) and len(got["series"]["heater_power"][0]) > 5)
     finally:
         source.stop()
         stop_process(proc)
         if restarted is not None:
             stop_process(restarted)
+    assert cpu_fraction < 0.25, f"the source used {cpu_fraction:.0%} of a core while the server was down"
     kinds = [e.kind for e in after["events"]]
     assert "bus_error" in kinds and "marker" in kinds  # silence noticed, bus reopened
     assert kinds.index("bus_error") < kinds.index("marker") < kinds.index("gap")

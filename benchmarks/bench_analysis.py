@@ -32,23 +32,24 @@ import json, resource, sys, time
 t0 = time.perf_counter()
 from analysis.session import AnalysisSettings, analyze_session
 base_kB = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
-t1 = time.perf_counter()
+t1, c1 = time.perf_counter(), time.process_time()
 result = analyze_session(sys.argv[1], AnalysisSettings())
-t2 = time.perf_counter()
-print(json.dumps({"wall_s": t2 - t1, "import_s": t1 - t0, "base_MB": base_kB / 1024,
+t2, c2 = time.perf_counter(), time.process_time()
+print(json.dumps({"wall_s": t2 - t1, "cpu_s": c2 - c1, "import_s": t1 - t0, "base_MB": base_kB / 1024,
                   "peak_MB": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024,
                   "rms": {k: v["rms"] for k, v in result.to_dict()["runs"][0]["signals"].items()}}))
 """
 PLAIN_READ = r"""
 import json, resource, sys, time
 import h5py
-t0 = time.perf_counter()
+t0, c0 = time.perf_counter(), time.process_time()
 total = 0
 with h5py.File(sys.argv[1], "r") as f:
     for name, ds in f["runs/run-0001/signals"].items():
         for a in range(0, ds.shape[0], 1 << 20):
             total += ds[a:a + (1 << 20)].size
-print(json.dumps({"wall_s": time.perf_counter() - t0, "samples": total,
+print(json.dumps({"wall_s": time.perf_counter() - t0, "cpu_s": time.process_time() - c0,
+                  "samples": total,
                   "peak_MB": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024}))
 """
 
@@ -128,9 +129,14 @@ def main() -> None:
         read_s = min(read1["wall_s"], read2["wall_s"])
         ratio = metrics["wall_s"] / read_s
         print("\nvibration metrics (RMS, p-p, Welch, 1x, velocity RMS) of the whole record")
-        print(f"  plain h5py read        {read_s:8.2f} s   peak RSS {read1['peak_MB']:7.0f} MB")
-        print(f"  analysis               {metrics['wall_s']:8.2f} s   peak RSS "
-              f"{metrics['peak_MB']:7.0f} MB (after imports {metrics['base_MB']:.0f} MB)")
+        read_cpu = min(read1["cpu_s"], read2["cpu_s"])
+        print(f"  plain h5py read        {read_s:8.2f} s wall {read_cpu:7.2f} s CPU   peak RSS "
+              f"{read1['peak_MB']:5.0f} MB")
+        print(f"  analysis               {metrics['wall_s']:8.2f} s wall {metrics['cpu_s']:7.2f} s CPU   "
+              f"peak RSS {metrics['peak_MB']:5.0f} MB (after imports {metrics['base_MB']:.0f} MB)")
+        print(f"  per sample: read {1e9 * read_s / (4 * n):.1f} ns, analysis "
+              f"{1e9 * metrics['wall_s'] / (4 * n):.1f} ns; CPU-time ratio "
+              f"{metrics['cpu_s'] / max(read_cpu, 1e-9):.2f}")
         print(f"  time ratio analysis / read = {ratio:.2f}  (target <= 2.0: "
               f"{'met' if ratio <= 2.0 else 'NOT met'})")
         print(f"  peak memory {metrics['peak_MB']:.0f} MB  (target < 300 MB: "

@@ -599,6 +599,7 @@ _BALL_MAX_ITERATIONS = 60
 _RING_MAX_ITERATIONS = 60
 _FORCE_TOLERANCE = 1e-11      # relative to the point's force scale
 _STEP_TOLERANCE = 1e-12       # relative to the curvature-centre distance A (about 1e-15 m)
+_FORCE_FLOOR_N = 1e-12        # rounding of the approaches (1e-20 m) times a contact stiffness
 
 
 def collinear_guess(op: OperatingPoints, ring_axial_m, ring_radial_m):
@@ -635,7 +636,7 @@ def solve_balls(op: OperatingPoints, ring_axial_m, ring_radial_m, ball_axial_m=N
         x1, x2 = np.array(ball_axial_m, dtype=float), np.array(ball_radial_m, dtype=float)
     if force_scale_N is None:
         force_scale_N = np.ones((a1.shape[0], 1))
-    f_tol = _FORCE_TOLERANCE * force_scale_N
+    f_tol = _FORCE_TOLERANCE * force_scale_N + _FORCE_FLOOR_N
     x_tol = _STEP_TOLERANCE * op.centre_distance_m
     m_start = (None, None)
     converged = np.zeros(a1.shape[0], dtype=bool)
@@ -660,10 +661,8 @@ def solve_balls(op: OperatingPoints, ring_axial_m, ring_radial_m, ball_axial_m=N
         size = np.hypot(dx1, dx2)
         shrink = np.where(size > limit, limit / np.maximum(size, 1e-300), 1.0)
         dx1, dx2 = dx1 * shrink, dx2 * shrink
-        res_ok = np.all((np.abs(e1) <= f_tol) & (np.abs(e2) <= f_tol), axis=1)
-        step_ok = np.all(np.hypot(dx1, dx2) <= x_tol, axis=1)
+        converged = np.all(_settled(e1, e2, dx1, dx2, f_tol, x_tol), axis=1)
         x1, x2 = x1 + dx1, x2 + dx2
-        converged = res_ok & step_ok
         if np.all(converged):
             break
     c = ball_contacts(op, x1, x2, a1, a2, m_start)
@@ -684,6 +683,14 @@ class _RingSolution:
     axial_force_N: np.ndarray
     radial_force_N: np.ndarray
     converged: np.ndarray
+
+
+def _settled(res0, res1, step0, step1, force_tol, step_tol):
+    """Converged: the residual within ``force_tol`` and either the Newton step within
+    ``step_tol`` or the residual a hundred times smaller still (a nearly unloaded ball, whose
+    position is ill-defined while its forces are exact)."""
+    res = np.maximum(np.abs(res0), np.abs(res1))
+    return (res <= force_tol) & ((np.hypot(step0, step1) <= step_tol) | (res <= 0.01 * force_tol))
 
 
 def _azimuth_cosines(z: int) -> np.ndarray:
@@ -758,60 +765,129 @@ def _condensed(c: BallContacts) -> np.ndarray:
 
 
 def _reset_open_balls(op, c, x1, x2, a1, a2):
-    """Balls with both contacts open: mid-gap at standstill, on the outer race at speed."""
-    both_open = (c.deflection_inner <= 0.0) & (c.deflection_outer <= 0.0)
-    if not np.any(both_open):
-        return x1, x2, False
+    """Place the balls whose contacts are open where Newton's method cannot take them.
+
+    At standstill a ball with an open contact goes onto the line of centres (the exact standstill
+    position: mid-gap and unloaded, or touching both races). At speed a ball far from
+    equilibrium with its inner (or outer) contact open goes onto the outer race alone
+    (:func:`_outer_race_seat`): a lightly loaded ball is pushed there by its centrifugal force,
+    and the tangential stiffness of a one-contact ball is too small for Newton's method to walk it
+    down the groove. Returns (X1, X2, moved).
+    """
+    open_i, open_o = c.deflection_inner <= 0.0, c.deflection_outer <= 0.0
     moving = op.shaft_speed_rad_s > 0.0
-    gx, gr = collinear_guess(op, a1, a2)
-    dist_o = np.hypot(x1, x2)
-    seat = op.outer_gap_m + (np.maximum(c.centrifugal, 1e-12) / c.constant_outer) ** (2.0 / 3.0)
-    x1 = np.where(both_open, np.where(moving, x1 / dist_o * seat, gx), x1)
-    x2 = np.where(both_open, np.where(moving, x2 / dist_o * seat, gr), x2)
+    far = np.hypot(*c.residual) > 0.1 * np.maximum(c.centrifugal, 1e-300)
+    standstill = ~moving & (open_i ^ open_o)
+    seat = moving & (open_o | (open_i & far))
+    if not (np.any(standstill) or np.any(seat)):
+        return x1, x2, False
+    if np.any(standstill):
+        gx, gr = collinear_guess(op, a1, a2)
+        x1, x2 = np.where(standstill, gx, x1), np.where(standstill, gr, x2)
+    if np.any(seat):
+        sx, sr = _outer_race_seat(op, c, a1, a2)
+        x1, x2 = np.where(seat, sx, x1), np.where(seat, sr, x2)
     return x1, x2, True
 
 
+def _outer_race_seat(op, c, a1, a2, iterations: int = 4):
+    """Where a ball rests on the outer race alone: Q_o n_o + lambda_o G t_o = F_c e_r, i.e.
+    ``sin(a_o) = -lambda_o G / F_c`` and ``Q_o = F_c cos(a_o)`` (a few fixed-point passes)."""
+    lam_o = 2.0 if op.control == "outer" else 0.0
+    ratio = op.ball_diameter_m / op.pitch_diameter_m
+    angle_o, angle_i = c.angle_outer, c.angle_inner
+    for _ in range(iterations):
+        beta, orbital, spin = ball_kinematics(angle_i, angle_o, ratio, op.shaft_speed_rad_s, op.control)
+        centrifugal = 0.5 * op.ball_mass_kg * op.pitch_diameter_m * orbital**2
+        g = op.ball_inertia_kg_m2 * spin * orbital * np.sin(beta) / op.ball_diameter_m
+        angle_o = np.arcsin(np.clip(-lam_o * g / np.maximum(centrifugal, 1e-300), -0.5, 0.5))
+        radius = op.outer_gap_m + (centrifugal * np.cos(angle_o) / c.constant_outer) ** (2.0 / 3.0)
+        x1, x2 = radius * np.sin(angle_o), radius * np.cos(angle_o)
+        angle_i = np.arctan2(a1 - x1, a2 - x2)
+    return x1, x2
+
+
 def _solve_rings(op, ball_count, preload_N, radial_load_N, *, mode, target_axial_m, spring_rate):
-    """Balls and ring together: one Newton iteration on all unknowns of all points at once.
+    """Balls and ring together: Newton on all unknowns of all points at once.
 
     The ball unknowns are eliminated per ball (2 x 2 blocks), leaving a 2 x 2 system for the ring
     displacement of each point (a Schur complement): a step costs one evaluation of the contacts.
+    Points that have converged drop out of the arrays (when they are half of them), so a few slow
+    points do not keep the whole sweep iterating.
     """
     cos_psi = _azimuth_cosines(ball_count)
-    scale = np.maximum(np.maximum(preload_N, np.abs(radial_load_N)), 1.0)
-    x_tol = _STEP_TOLERANCE * op.centre_distance_m
-    a_tol = _STEP_TOLERANCE * op.centre_distance_m[:, 0]
-    step_limit = 0.05 * op.centre_distance_m[:, 0]
-    ball_limit = 0.1 * op.outer_gap_m
+    axial, radial, x1, x2 = _initial_ring_state(op, ball_count, preload_N, radial_load_N, mode,
+                                                target_axial_m, cos_psi)
+    m_i = m_o = None
+    converged = np.zeros(axial.shape, dtype=bool)
+    active = np.arange(axial.size)
+    budget = _RING_MAX_ITERATIONS
+    while budget > 0 and active.size:
+        part = (op.take(active), preload_N[active], radial_load_N[active], target_axial_m[active])
+        m_start = (None if m_i is None else m_i[active], None if m_o is None else m_o[active])
+        out = _newton_rings(*part, mode, spring_rate, cos_psi, axial[active], radial[active],
+                            x1[active], x2[active], m_start, budget)
+        ax, rad, b1, b2, (mi, mo), ok, used = out
+        axial[active], radial[active], x1[active], x2[active] = ax, rad, b1, b2
+        if m_i is None and mi is not None:
+            m_i, m_o = np.zeros_like(x1), np.zeros_like(x1)
+        if mi is not None:
+            m_i[active], m_o[active] = mi, mo
+        converged[active] = ok
+        active = active[~ok]
+        budget -= used
+    a1 = axial[:, None] + 0.0 * cos_psi
+    a2 = op.centre_distance_radial_m + radial[:, None] * cos_psi
+    c = ball_contacts(op, x1, x2, a1, a2, (m_i, m_o))
+    fa = np.sum(c.ring_force[0], axis=1)
+    fr = np.sum(c.ring_force[1] * cos_psi, axis=1)
+    return _RingSolution(axial, radial, x1, x2, c, fa, fr, converged)
 
+
+def _initial_ring_state(op, ball_count, preload_N, radial_load_N, mode, target_axial_m, cos_psi):
+    """Ring displacement and ball positions to start from: the standstill thrust equation (or the
+    rigid target), the touching position for no load at speed, Stribeck for a radial load."""
     axial = standstill_axial_displacement(op, ball_count, preload_N)
     idle = (preload_N == 0.0) & (radial_load_N == 0.0) & (op.shaft_speed_rad_s[:, 0] > 0.0)
-    if np.any(idle):  # no load at speed: the limit of a vanishing preload, inner contacts touching
+    if mode == "spring" and np.any(idle):  # the limit of a vanishing preload at speed
         axial[idle] = _touching_axial_at_speed(op.take(np.flatnonzero(idle)), cos_psi)[0]
     if mode != "spring":
         axial = target_axial_m.copy()
     radial = np.zeros_like(axial)
-    ring_pos = lambda ax, rad: (ax[:, None] + 0.0 * cos_psi,
-                                op.centre_distance_radial_m + rad[:, None] * cos_psi)
-    a1, a2 = ring_pos(axial, radial)
+    a1, a2 = axial[:, None] + 0.0 * cos_psi, op.centre_distance_radial_m + 0.0 * cos_psi
     x1, x2 = collinear_guess(op, a1, a2)
     loaded = radial_load_N != 0.0
-    if np.any(loaded):  # start from the lesser of Stribeck's estimate and the preloaded stiffness
+    if np.any(loaded):  # the lesser of Stribeck's estimate and the preloaded stiffness's
         c = ball_contacts(op, x1, x2, a1, a2)
-        s = _condensed(c)
-        krr = np.sum(s[..., 1, 1] * cos_psi**2, axis=1)
+        krr = np.sum(_condensed(c)[..., 1, 1] * cos_psi**2, axis=1)
         k_eff = hertz.series_constant(c.constant_inner, c.constant_outer)[:, 0]
         cos0 = np.clip(op.centre_distance_radial_m[:, 0] / op.centre_distance_m[:, 0], 1e-3, 1.0)
         clearance = np.maximum(op.centre_distance_m[:, 0] - op.centre_distance_radial_m[:, 0], 0.0)
         stribeck = clearance + (5.0 * radial_load_N / (ball_count * k_eff * cos0)) ** (2.0 / 3.0)
         linear = radial_load_N / np.where(krr > 0.0, krr, np.nan)
         radial = np.where(loaded, np.fmin(stribeck, linear), 0.0)
-        a1, a2 = ring_pos(axial, radial)
-        x1, x2 = collinear_guess(op, a1, a2)
+        x1, x2 = collinear_guess(op, a1, op.centre_distance_radial_m + radial[:, None] * cos_psi)
+    return axial, radial, x1, x2
 
-    m_start = (None, None)
+
+def _newton_rings(op, preload_N, radial_load_N, target_axial_m, mode, spring_rate, cos_psi,
+                  axial, radial, x1, x2, m_start, budget):
+    """Newton iterations on one set of points until all converge, the budget is spent, or half of
+    them have converged (the caller then continues with the rest). Returns the updated state,
+    the Hertz warm start, the converged mask and the iterations used."""
+    ball_count = cos_psi.shape[1]
+    scale = np.maximum(np.maximum(preload_N, np.abs(radial_load_N)), 1.0)
+    x_tol = _STEP_TOLERANCE * op.centre_distance_m
+    a_tol = _STEP_TOLERANCE * op.centre_distance_m[:, 0]
+    step_limit = 0.05 * op.centre_distance_m[:, 0]
+    ball_limit = 0.1 * op.outer_gap_m
+    ring_pos = lambda ax, rad: (ax[:, None] + 0.0 * cos_psi,
+                                op.centre_distance_radial_m + rad[:, None] * cos_psi)
+    a1, a2 = ring_pos(axial, radial)
     converged = np.zeros(axial.shape, dtype=bool)
-    for _ in range(_RING_MAX_ITERATIONS):
+    used = 0
+    while used < budget:
+        used += 1
         c = ball_contacts(op, x1, x2, a1, a2, m_start)
         x1, x2, moved = _reset_open_balls(op, c, x1, x2, a1, a2)
         if moved:
@@ -851,25 +927,21 @@ def _solve_rings(op, ball_count, preload_N, radial_load_N, *, mode, target_axial
         # forces are judged against the largest force on any ball of the point (rounding level)
         load = np.max(np.maximum(np.maximum(c.load_inner, c.load_outer), c.centrifugal), axis=1)
         force_scale = np.maximum(scale / ball_count, load)
-        f_tol = _FORCE_TOLERANCE * force_scale[:, None]
-        balls_ok = np.all((np.abs(e1) <= f_tol) & (np.abs(e2) <= f_tol)
-                          & (np.hypot(dx1, dx2) <= x_tol), axis=1)
+        f_tol = _FORCE_TOLERANCE * force_scale[:, None] + _FORCE_FLOOR_N
+        balls_ok = np.all(_settled(e1, e2, dx1, dx2, f_tol, x_tol), axis=1)
         ring_scale = np.maximum(scale, force_scale * ball_count)
-        ring_ok = (np.abs(res_r) <= 1e-10 * ring_scale) & (np.abs(da) <= a_tol) & (np.abs(dr) <= a_tol)
+        radial_ok = _settled(res_r, 0.0, dr, 0.0, 1e-10 * ring_scale + ball_count * _FORCE_FLOOR_N, a_tol)
         if mode == "rigid":
-            ring_ok &= np.abs(res_a) <= a_tol
+            axial_ok = np.abs(res_a) <= a_tol
         else:  # a stiff preload spring turns the rounding of the position into force
-            ring_ok &= np.abs(res_a) <= 1e-10 * ring_scale + spring_rate * a_tol
-        converged = balls_ok & ring_ok
+            axial_ok = _settled(res_a, 0.0, da, 0.0, 1e-10 * ring_scale + spring_rate * a_tol, a_tol)
+        converged = balls_ok & axial_ok & radial_ok
         x1, x2 = x1 + dx1, x2 + dx2
         axial, radial = axial + da, radial + dr
         a1, a2 = ring_pos(axial, radial)
-        if np.all(converged):
+        if np.all(converged) or (converged.size > 64 and 2 * np.sum(converged) >= converged.size):
             break
-    c = ball_contacts(op, x1, x2, a1, a2, m_start)
-    fa = np.sum(c.ring_force[0], axis=1)
-    fr = np.sum(c.ring_force[1] * cos_psi, axis=1)
-    return _RingSolution(axial, radial, x1, x2, c, fa, fr, converged)
+    return axial, radial, x1, x2, m_start, converged, used
 
 
 def _finite_difference_stiffness(op, ring: _RingSolution, ball_count, step_fraction):

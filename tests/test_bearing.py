@@ -361,14 +361,30 @@ def test_non_convergence_is_reported_never_silent(monkeypatch):
         solve(B7007C, speed_rpm=5000.0, preload_N=300.0, strict=True)
 
 
-def test_wide_sweep_converges():
-    rng = np.random.default_rng(3)
-    n = 300
+@pytest.mark.parametrize("case", ["spring", "rigid", "standstill-set", "elastic", "rings", "slow"])
+def test_wide_sweeps_converge(case):
+    """Every mode over wide ranges, with radial loads that unload balls and slow speeds where a
+    ball riding on the outer race alone is barely held: no point may fail."""
+    rng = np.random.default_rng(7)
+    n = 120
+    common = dict(speed_rpm=rng.uniform(0, 25000, n), delta_T_C=rng.uniform(-20, 80, n),
+                  preload_N=rng.uniform(0, 1000, n), radial_load_N=rng.uniform(0, 800, n))
+    extra = {
+        "spring": {"radial_load_N": rng.uniform(0, 3000, n)},
+        "rigid": {"mode": "rigid", "axial_offset_m": rng.uniform(-20e-6, 10e-6, n)},
+        "standstill-set": {"mode": "rigid", "reference_speed_rpm": 0.0,
+                           "axial_offset_m": rng.uniform(-5e-6, 5e-6, n)},
+        "elastic": {"mode": "elastic", "spring_rate_N_per_m": 2e7,
+                    "axial_offset_m": rng.uniform(-5e-6, 5e-6, n)},
+        "rings": {"mode": "rigid", "inner_ring_delta_T_C": rng.uniform(0, 60, n),
+                  "outer_ring_delta_T_C": rng.uniform(0, 60, n)},
+        "slow": {"speed_rpm": rng.uniform(0, 300, n), "preload_N": rng.uniform(0, 100, n)},
+    }[case]
     with warnings.catch_warnings():
         warnings.simplefilter("error", ConvergenceWarning)
-        s = solve(B7007C, speed_rpm=rng.uniform(0, 20000, n), delta_T_C=rng.uniform(0, 60, n),
-                  preload_N=rng.uniform(0, 1000, n), radial_load_N=rng.uniform(0, 500, n))
+        s = solve(B7007C, **(common | extra))
     assert np.all(s.converged)
+    assert np.all(s.ball_contact_load_inner_N >= 0.0)
 
 
 @pytest.mark.parametrize("kwargs, match", [

@@ -668,9 +668,7 @@ class RunWriter:
         s._leave_swmr()
         try:
             g = s._file["runs"][self.run_id]
-            for name, ds in self._signals.items():   # a failed block may have left a longer extent
-                if ds.shape[0] != self._lengths[name]:
-                    ds.resize((self._lengths[name],))
+            _truncate_run_to_commits(g)   # a block that failed or was interrupted mid-write
             g.attrs["t_end_s"] = np.float64(t_end_s)
             g.attrs["exit_status"] = exit_status
             if reason or exit_status != "success":
@@ -931,16 +929,12 @@ class Run:
             rows = rows.astype(COMMIT_DTYPE)
         self._commit_parts.append(rows)
         self._n_rows = n
-        valid = rows[rows["n_samples"] > 0]
-        for raw in np.unique(valid["signal"]):
-            mine = valid[valid["signal"] == raw]
-            name = raw.decode("utf-8", "replace")
-            if not name:
-                continue
-            end = int((mine["first_sample"] + mine["n_samples"]).max())
-            self._ends[name] = max(self._ends.get(name, 0), end)
-            self._flag_rows.setdefault(name, []).append(
-                mine[["first_sample", "n_samples", "flags"]])
+        for name, end in _ends_of(rows).items():
+            if name:   # an all-zero phantom row names no signal
+                self._ends[name] = max(self._ends.get(name, 0), end)
+                mine = rows[rows["signal"] == name.encode()]
+                self._flag_rows.setdefault(name, []).append(
+                    mine[["first_sample", "n_samples", "flags"]])
 
     # ---- attributes -----------------------------------------------------------------------------
     @property
@@ -1238,14 +1232,7 @@ def _repair_run(g: h5py.Group, where: str) -> list[str]:
 
 
 def _commit_ends(g: h5py.Group) -> dict[str, int]:
-    ends: dict[str, int] = {}
-    if "commits" not in g:
-        return ends
-    rows = g["commits"][()]
-    for row in rows[rows["n_samples"] > 0] if rows.size else rows:
-        name = row["signal"].decode("utf-8", "replace")
-        ends[name] = max(ends.get(name, 0), int(row["first_sample"]) + int(row["n_samples"]))
-    return ends
+    return _ends_of(g["commits"][()]) if "commits" in g else {}
 
 
 def _truncate_run_to_commits(g: h5py.Group) -> list[tuple[str, int, int]]:
@@ -1393,25 +1380,8 @@ def _check_run_content(g: h5py.Group, where: str) -> list[str]:
     rows = g["commits"][()] if "commits" in g and g["commits"].dtype == COMMIT_DTYPE else None
     ends: dict[str, int] = {}
     if rows is not None:
-        for i, row in enumerate(rows):
-            name = row["signal"].decode("utf-8", "replace")
-            first, n = int(row["first_sample"]), int(row["n_samples"])
-            rwhere = f"{where}/commits[{i}]"
-            if name not in signals:
-                out.append(f"{rwhere}: names signal {name!r}, which the run does not have")
-                continue
-            if n == 0:
-                out.append(f"{rwhere}: block of 0 samples")
-            if int(row["flags"]) & ~_ALL_FLAGS:
-                out.append(f"{rwhere}: unknown flag bits 0x{int(row['flags']):x}")
-            end = ends.get(name, 0)
-            if first < end:
-                out.append(f"{rwhere}: block {name}[{first}:{first + n}] overlaps the previous "
-                           f"block (ending at {end})")
-            elif first > end and not int(row["flags"]) & FLAG_GAP_BEFORE:
-                out.append(f"{rwhere}: block {name} starts at {first}, after a hole from {end}, "
-                           "without FLAG_GAP_BEFORE")
-            ends[name] = max(end, first + n)
+        out += _check_commit_rows(rows, set(signals), where)
+        ends = _ends_of(rows)
     for name, ds in signals.items():
         swhere = f"{where}/signals/{name}"
         if not isinstance(ds, h5py.Dataset):
@@ -1451,6 +1421,53 @@ def _check_run_content(g: h5py.Group, where: str) -> list[str]:
     return out
 
 
+def _check_commit_rows(rows: np.ndarray, signals: set[str], where: str,
+                       limit: int = 20) -> list[str]:
+    """Rows naming known signals, non-empty, known flags; per signal contiguous blocks (a hole
+    only with FLAG_GAP_BEFORE, never an overlap). At most ``limit`` lines per kind of fault."""
+    out: list[str] = []
+
+    def report(indices: np.ndarray, text: str) -> None:
+        for i in indices[:limit]:
+            out.append(f"{where}/commits[{int(i)}]: {text}")
+        if indices.size > limit:
+            out.append(f"{where}/commits: ... and {indices.size - limit} more rows: {text}")
+
+    names = np.char.decode(rows["signal"], "utf-8", "replace") if rows.size else np.array([])
+    known = np.isin(names, list(signals))
+    for name in sorted(set(names[~known].tolist())):
+        report(np.nonzero(names == name)[0], f"names signal {name!r}, which the run lacks")
+    report(np.nonzero(known & (rows["n_samples"] == 0))[0], "block of 0 samples")
+    report(np.nonzero(known & (rows["flags"] & ~np.uint32(_ALL_FLAGS) != 0))[0],
+           "unknown flag bits")
+    for name in signals:
+        idx = np.nonzero(names == name)[0]
+        if idx.size < 2:
+            if idx.size == 1 and rows["first_sample"][idx[0]] != 0 and \
+                    not rows["flags"][idx[0]] & FLAG_GAP_BEFORE:
+                report(idx, f"block of {name} starts at {int(rows['first_sample'][idx[0]])}, "
+                       "after a hole, without FLAG_GAP_BEFORE")
+            continue
+        first = rows["first_sample"][idx].astype(np.int64)
+        end = first + rows["n_samples"][idx].astype(np.int64)
+        previous_end = np.concatenate([[0], np.maximum.accumulate(end)[:-1]])
+        report(idx[first < previous_end], f"block of {name} overlaps the previous block")
+        hole = (first > previous_end) & (rows["flags"][idx] & FLAG_GAP_BEFORE == 0)
+        report(idx[hole], f"block of {name} starts after a hole, without FLAG_GAP_BEFORE")
+    return out
+
+
+def _ends_of(rows: np.ndarray) -> dict[str, int]:
+    """End of the last committed block of each signal named in commit rows."""
+    ends: dict[str, int] = {}
+    rows = rows[rows["n_samples"] > 0]
+    for raw in np.unique(rows["signal"]):
+        mine = rows[rows["signal"] == raw]
+        ends[raw.decode("utf-8", "replace")] = int((mine["first_sample"].astype(np.int64)
+                                                     + mine["n_samples"]).max())
+    return ends
+
+
 def _choice_problems(a: Mapping[str, Any], where: str,
                      choices: Mapping[str, Sequence[str]]) -> list[str]:
     return [f"{where}: {key} {a[key]!r} is not one of {tuple(allowed)}"
@@ -1477,7 +1494,7 @@ def _check_events(ds: h5py.HLObject, where: str) -> list[str]:
     rows = ds[()]
     for i in np.nonzero(~np.isfinite(rows["t_s"]))[0]:
         out.append(f"{where}[{i}]: t_s is not finite")
-    kinds = np.char.decode(rows["kind"], "utf-8", "replace") if rows.size else []
+    kinds = np.char.decode(rows["kind"], "utf-8", "replace").tolist() if rows.size else []
     for i, kind in enumerate(kinds):
         if kind not in EVENT_KINDS:
             out.append(f"{where}[{i}]: kind {kind!r} is not one of {EVENT_KINDS}")

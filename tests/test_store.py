@@ -306,3 +306,47 @@ def test_newer_format_version_is_refused(session_path):
         open_session(path)
     with pytest.raises(BadFileError, match="format_version 2"):
         validate(path)
+
+
+def test_validate_lists_every_violation_with_its_path(session_path):
+    path = session_path[0]
+    with h5py.File(path, "r+") as f:
+        del f.attrs["session_uuid"]
+        f.attrs["created_utc"] = "yesterday"
+        f.attrs["t0_ns"] = 1.5                                  # float, not int
+        f.attrs["exit_status"] = "crashed"
+        f["runs/run-0001"].attrs["kind"] = "sweep"
+        f["runs/run-0001"].attrs["step"] = np.float64(1.0)      # float, not int
+        f["runs/run-0001/signals/force"].attrs["unit"] = "V"
+        f["runs/run-0001/signals/force"].attrs["sample_rate_Hz"] = -1.0
+        commits = f["runs/run-0001/commits"]
+        rows = commits[()]
+        rows[1]["first_sample"] = 900                            # overlaps block 0
+        rows[2]["first_sample"] = 2600                           # a hole without the gap flag
+        rows[3]["signal"] = b"ghost"
+        commits[...] = rows
+        f["runs"].move("run-0002", "run-0005")
+        f["series/T_front/value"].resize((1,))
+        ev = f["events"][()]
+        ev["kind"][0] = b"explosion"
+        f["events"][...] = ev
+    problems = validate(path)
+    expected = [
+        "/: attribute 'session_uuid' missing",
+        "/: attribute 't0_ns' should be int",
+        "/: created_utc 'yesterday' is not ISO 8601",
+        "/: exit_status 'crashed' is not one of",
+        "/runs/run-0001: attribute 'step' should be int",
+        "/runs/run-0001: kind 'sweep' is not one of",
+        "/runs/run-0001/signals/force: unit 'V' is not one of",
+        "/runs/run-0001/signals/force: sample_rate_Hz -1.0 is not a positive number",
+        "/runs/run-0001/commits[1]: block of force overlaps the previous block",
+        "/runs/run-0001/commits[2]: block of force starts after a hole",
+        "/runs/run-0001/commits[3]: names signal 'ghost'",
+        "/runs/run-0005: run ids must be run-0001, run-0002, ... in order",
+        "/series/T_front: t_s has 2 samples, value 1",
+        "/events[0]: kind 'explosion' is not one of",
+    ]
+    for text in expected:
+        assert any(p.startswith(text) for p in problems), (text, problems)
+    assert all(p.startswith("/") for p in problems)

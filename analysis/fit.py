@@ -52,6 +52,11 @@ Z95 = 1.959963984540054          # normal quantile for a bootstrap 95 % interval
 CORRELATION_LIMIT = 0.995        # |rho| above this: the pair trades off, one is not identifiable
 RELATIVE_WIDTH_LIMIT = 1.5       # 95 % half-width above this multiple of the parameter's scale
 SINGULAR_LIMIT = 1e-7            # singular value ratio below this: the Jacobian is rank deficient
+# The static-stiffness estimator's systematic error: against the simulator's truth on the shipped
+# campaign its errors were -0.06 % to +0.13 % (10 hits per run) and -0.28 % to +0.10 % (5 hits),
+# common in sign within a campaign, while the bootstrap intervals were 0.04-0.26 % wide. 0.2 % (one
+# standard deviation) covers it; the analysis issue's own acceptance is 2 % against the truth.
+SYSTEMATIC_FRACTION = 0.002
 
 
 # ---- the measured points -----------------------------------------------------------------------
@@ -66,13 +71,18 @@ class StiffnessData:
     sigma_N_per_m: np.ndarray            # one standard deviation (the 95 % interval / 2 / 1.96)
     weighted: bool = True                # False: no run had an interval, all sigma equal
     warnings: tuple[str, ...] = ()
+    # one standard deviation of an error common to every run, as a fraction of the stiffness
+    # (the estimator's systematic error, which the bootstrap over hits cannot see); it enters the
+    # parameters' covariance as a fully correlated error (GUM type B), not the weights
+    systematic_fraction: float = 0.0
 
     @property
     def n(self) -> int:
         return len(self.run_ids)
 
     @classmethod
-    def from_result(cls, result: dict) -> "StiffnessData":
+    def from_result(cls, result: dict, *,
+                    systematic_fraction: float = SYSTEMATIC_FRACTION) -> "StiffnessData":
         """The impact runs of a SCHEMA.md section 2 result that have a stiffness and temperature.
 
         Runs whose stiffness or temperature is null are left out with a warning; a run without an
@@ -114,7 +124,7 @@ class StiffnessData:
                                     f"standard deviation of the others ({fill:.3g} N/m)")
             sigma = np.where(np.isfinite(sigma), sigma, fill)
         return cls(tuple(ids), np.asarray(temps), np.asarray(values), sigma, weighted,
-                   tuple(warnings))
+                   tuple(warnings), float(systematic_fraction))
 
 
 # ---- a fittable explanation ------------------------------------------------------------------
@@ -386,6 +396,22 @@ def _unidentifiable(free: Sequence[Parameter], solution: _Solution) -> tuple[int
     return len(free) - 1, reason
 
 
+def _systematic_covariance(free: Sequence[Parameter], data: StiffnessData,
+                           solution: _Solution) -> np.ndarray:
+    """Covariance of the free parameters from an error common to every run (a fraction of k).
+
+    Scaling all measured stiffnesses by (1 + d) moves the linearised optimum by
+    ``dx = (J^T J)^-1 J^T (d k / sigma)`` (scaled parameters); with d of standard deviation
+    ``data.systematic_fraction`` that is the covariance ``s_d^2 dx dx^T``.
+    """
+    if not free or data.systematic_fraction <= 0:
+        return np.zeros((len(free), len(free)))
+    jac = solution.jacobian_scaled
+    shift = np.linalg.pinv(jac.T @ jac) @ jac.T @ (data.stiffness_N_per_m / data.sigma_N_per_m)
+    shift *= np.array([q.scale for q in free]) * data.systematic_fraction
+    return np.outer(shift, shift)
+
+
 def _correlation(covariance: np.ndarray) -> np.ndarray:
     std = np.sqrt(np.maximum(np.diag(covariance), 0.0))
     with np.errstate(invalid="ignore", divide="ignore"):
@@ -402,7 +428,8 @@ def _model_fit(explanation: Explanation, data: StiffnessData, free: Sequence[Par
     dof = n - p
     chi2 = float(solution.residual @ solution.residual)
     quantile = stats.t.ppf(0.975, dof) if dof > 0 else math.nan
-    std = np.sqrt(np.maximum(np.diag(solution.covariance), 0.0))
+    covariance = solution.covariance + _systematic_covariance(free, data, solution)
+    std = np.sqrt(np.maximum(np.diag(covariance), 0.0))
     parameters = []
     free_index = {q.name: i for i, q in enumerate(free)}
     for q in explanation.parameters:
@@ -426,7 +453,7 @@ def _model_fit(explanation: Explanation, data: StiffnessData, free: Sequence[Par
         chi2=chi2, dof=dof,
         p_value=float(stats.chi2.sf(chi2, dof)) if dof > 0 and data.weighted else None,
         aicc=float(aicc) if math.isfinite(aicc) else None,
-        covariance=solution.covariance, correlation=_correlation(solution.covariance),
+        covariance=covariance, correlation=_correlation(covariance),
         condition_number=float(s[0] / s[-1]) if len(s) and s[-1] > 0 else (
             math.inf if len(s) else 1.0),
         rank=int(np.sum(s > SINGULAR_LIMIT * s[0])) if len(s) else 0,

@@ -89,3 +89,24 @@ def test_unknown_or_absent_dataset_is_a_bad_file_error(tmp_path) -> None:
     (tmp_path / "paper-campaign.h5").write_bytes(b"")
     assert datasets.path("paper-campaign", datasets_dir=tmp_path) == tmp_path / "paper-campaign.h5"
     assert "paper-campaign" in datasets.names() and datasets.describe("paper-campaign")
+
+
+def test_the_shipped_campaign_is_a_valid_small_session_with_its_result() -> None:
+    import json
+
+    from daq.store import open_session, validate
+
+    session = datasets.path("paper-campaign")
+    assert session.stat().st_size <= 20e6
+    assert validate(session) == []
+    with open_session(session) as s:
+        assert s.attrs["exit_status"] == "success" and s.attrs["bearing"] == "B7007C"
+        assert s.attrs["rig"]["preload"]["mode"] in ("rigid", "elastic", "spring")
+        impact = [r for r in s.runs if r.kind == "impact"]
+        vibration = [r for r in s.runs if r.kind == "vibration"]
+        assert [r.setpoint_temperature_C for r in impact] == [20.0, 30.0, 40.0, 50.0, 60.0]
+        assert sorted({r.speed_rpm for r in vibration}) == [5000.0, 10000.0]
+        assert all(s.truth(r.run_id) for r in impact)
+    result = json.loads((session.parent / "paper-campaign.json").read_text())
+    assert result["format"] == "rig-analysis" and result["session"] == session.name
+    assert result["stiffness_trend"]["n_points"] == 5

@@ -6,9 +6,9 @@ import math
 
 import numpy as np
 import pytest
+import report_fixtures as rf
 from scipy import stats
 
-import report_fixtures as rf
 from analysis import fit
 from rigsim.bearing import preset
 from rigsim.errors import AnalysisError
@@ -170,7 +170,7 @@ def test_temperature_for_a_vibration_target_brackets_it_between_measured_points(
     answers = fit.temperature_for_vibration_change(result, -40.0, speed_rpm=5000.0)
     assert len(answers) == 1 and answers[0].reachable
     # RMS falls as 0.35 + 0.65 exp(-(T-20)/7): -33.2 % at 25 C, -49.4 % at 30 C
-    fall = lambda t: 0.35 + 0.65 * np.exp(-(t - 20.0) / 7.0)  # noqa: E731
+    fall = lambda t: 0.35 + 0.65 * np.exp(-(t - 20.0) / 7.0)
     c25, c30 = 100 * (fall(25.0) - 1), 100 * (fall(30.0) - 1)
     expected = 25.0 + 5.0 * (-40.0 - c25) / (c30 - c25)
     assert answers[0].temperature_C == pytest.approx(expected, abs=0.1)
@@ -179,3 +179,51 @@ def test_temperature_for_a_vibration_target_brackets_it_between_measured_points(
     assert [a.reachable for a in out] == [False, False] and "out of reach" in out[0].message
     with pytest.raises(AnalysisError, match="no vibration signal 'nope'"):
         fit.temperature_for_vibration_change(result, -40.0, signal="nope")
+
+
+# ---- the simulator's own campaign ---------------------------------------------------------------
+
+@pytest.fixture(scope="module")
+def campaign():
+    """The shipped simulated campaign analysed by the real pipeline, with the simulator's truth."""
+    from analysis.datasets import path
+    from analysis.session import analyze_session
+    from daq.store import open_session
+
+    session = path("paper-campaign")
+    result = analyze_session(session).to_dict()
+    with open_session(session) as s:
+        description = s.attrs["rig"]
+        truth = {r.run_id: s.truth(r.run_id) for r in s.runs if r.kind == "impact"}
+    return result, description, truth
+
+
+def test_the_prediction_is_the_simulators_truth(campaign) -> None:
+    _, description, truth = campaign
+    model = fit.rig_model(description)
+    temperatures = [t["bearing_temperature_C"] for t in truth.values()]
+    predicted = fit.system_stiffness(model, temperatures)
+    expected = [t["static_stiffness_N_per_m"] for t in truth.values()]
+    np.testing.assert_allclose(predicted, expected, rtol=1e-9)
+
+
+def test_the_fit_recovers_the_simulators_parameters_within_their_intervals(campaign) -> None:
+    result, description, _ = campaign
+    model = fit.rig_model(description)
+    truth = {"interference_rate_m_per_K": model.interference_rate_m_per_K,
+             "housing_stiffness_N_per_m": model.housing_stiffness_N_per_m,
+             "preload_N": model.preload_N}
+    data = fit.StiffnessData.from_result(result)
+    assert data.n == 5 and data.weighted
+    # start far from the truth: 0.1 um/K more interference, twice the housing and the preload
+    start = {"interference_rate_m_per_K": truth["interference_rate_m_per_K"] + 0.1e-6,
+             "housing_stiffness_N_per_m": 2 * truth["housing_stiffness_N_per_m"],
+             "preload_N": 2 * truth["preload_N"]}
+    fitted = fit.fit_explanation(fit.interference_explanation(model), data, initial=start)
+    assert {"interference_rate_m_per_K", "housing_stiffness_N_per_m"} <= set(fitted.free_names)
+    for name in fitted.free_names:
+        lo, hi = fitted.parameter(name).ci95
+        assert lo <= truth[name] <= hi, (name, lo, truth[name], hi)
+    assert fitted.p_value > 1e-3
+    comparison = fit.fit_stiffness_trend(model, data)
+    assert comparison.preferred == fit.INTERFERENCE

@@ -3,11 +3,11 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
+from sdof import Pulse, impact_record, rig_like_sdof, two_dof
 
 from analysis.frf import average_frf, frf, hit_spectra
 from analysis.impact import process_hits
 from rigsim.errors import AnalysisError
-from sdof import Pulse, impact_record, rig_like_sdof, two_dof
 
 FS = 25_600.0
 
@@ -81,7 +81,7 @@ def test_h1_unbiased_by_response_noise_h2_by_force_noise():
     truth = structure.receptance(2j * np.pi * freqs[anti])
     resp_noisy = frf(cut(clean_f), cut(x_noise), FS)
     force_noisy = frf(cut(f_noise), cut(clean_x), FS)
-    bias = lambda H: np.median(np.abs(H[anti]) / np.abs(truth))  # noqa: E731
+    bias = lambda H: np.median(np.abs(H[anti]) / np.abs(truth))
     assert abs(bias(resp_noisy.H1) - 1) < 0.02 < bias(resp_noisy.H2) - 1
     assert abs(bias(force_noisy.H2) - 1) < 0.02 < 1 - bias(force_noisy.H1)
     assert np.all(resp_noisy.coherence[anti] < 0.999)
@@ -97,3 +97,24 @@ def test_average_accepts_repeated_indices_and_rejects_empty(blocks):
         average_frf(sp, np.array([], dtype=int))
     with pytest.raises(AnalysisError, match="unknown response quantity"):
         hit_spectra(blocks.force, blocks.response, FS, response_quantity="strain")
+
+
+def test_pyfrf_window_pair_applies_a_stationary_correction_we_do_not():
+    """pyFRF's ("force", "exponential") pair scales H by N / sum(w_exp) (4.4x here, end value
+    0.01). Our exponential window on both channels gives H(a + j w) with no factor at all."""
+    pyFRF = pytest.importorskip("pyFRF")
+    structure = rig_like_sdof()
+    force, response = impact_record(structure, [Pulse(0.002, 0.3e-3, 200.0)], duration_s=0.2)
+    n = force.size
+    theirs = pyFRF.FRF(int(FS), exc=force, resp=response, exc_type="f", resp_type="d",
+                       window=("force:0.05", "exponential:0.01")).get_H1()[0, 0]
+    a = np.log(100.0) * FS / (n - 1)              # pyFRF's exponential: 0.01 at the last sample
+    f = np.fft.rfftfreq(n, 1 / FS)
+    band = (f > 20) & (f < 2000)
+    truth = structure.receptance(a + 2j * np.pi * f[band])
+    factor = np.median(np.abs(theirs[band] / truth))
+    w = np.exp(np.log(0.01) * np.arange(n) / (n - 1))
+    # ... and, its force unwindowed, by the exponential's value at the pulse (t = 2.15 ms)
+    assert factor == pytest.approx(n / w.sum() * w[round(0.00215 * FS)], rel=0.01) and factor > 4
+    ours = frf(force[None, :] * w, response[None, :] * w, FS)
+    assert np.max(np.abs(ours.H1[band] / truth - 1)) < 5e-3

@@ -75,7 +75,9 @@ REPAIRED_REASON = "recorder died; repaired"
 _RUN_ID = re.compile(r"^run-(\d{4,})$")
 _CREATED_UTC = re.compile(r"^\d{4}-\d\d-\d\dT\d\d:\d\d:\d\d\.\d{3}Z$")
 
-# Readers never take a file lock: a reader must never stop the recorder from reopening its file.
+# No HDF5 file locks, for readers or the writer: a reader's shared lock (taken while the writer is
+# in SWMR mode, which holds none) would make the writer's reopen between runs fail and end the
+# recording. One process writes a session; the SWMR protocol, not a lock, keeps readers safe.
 _READ_KW: dict[str, Any] = {"locking": False}
 _LIBVER = "latest"   # SWMR needs the v110+ file format; "latest" is what was measured crash-safe
 _SERIES_CHUNK = 1024
@@ -431,7 +433,7 @@ class SessionWriter:
 
     # ---- file handling ----------------------------------------------------------------------
     def _open(self, *, enter_swmr: bool) -> None:
-        self._file = h5py.File(self.path, "r+", libver=_LIBVER)
+        self._file = h5py.File(self.path, "r+", libver=_LIBVER, locking=False)
         self._in_swmr = False
         self._bind(self._file)
         if enter_swmr:
@@ -545,7 +547,7 @@ class SessionWriter:
             superblock.fix_end_of_file(self.path)
             if _bytes_left(self.path) < _END_ATTRS_ROOM:
                 return   # a flush failing half-way outside SWMR would corrupt what is there
-            f = h5py.File(self.path, "r+", libver=_LIBVER)
+            f = h5py.File(self.path, "r+", libver=_LIBVER, locking=False)
         except Exception:  # noqa: BLE001 -- see docstring
             return
         try:
@@ -835,7 +837,11 @@ class Session:
 
     def events(self) -> pd.DataFrame:
         """Session-level events (``/events``): t_s, kind, channel, value, note."""
-        return _events_frame(self._h5().get("events", None))
+        return _events_frame(self.events_array())
+
+    def events_array(self) -> np.ndarray:
+        """Session-level events as the structured array on disk (EVENT_DTYPE, bytes fields)."""
+        return _rows(self._h5().get("events", None), EVENT_DTYPE)
 
     def can_frames(self) -> np.ndarray:
         if "can" in self._h5() and "frames" in self._h5()["can"]:
@@ -987,8 +993,12 @@ class Run:
         return [s for s in self.signals.values() if s.role == role]
 
     def events(self) -> pd.DataFrame:
-        g = self._group()
-        return _events_frame(g.get("events", None))
+        """This run's events: t_s, kind, channel, value, note (text decoded)."""
+        return _events_frame(self.events_array())
+
+    def events_array(self) -> np.ndarray:
+        """This run's events as the structured array on disk (EVENT_DTYPE)."""
+        return _rows(self._group().get("events", None), EVENT_DTYPE)
 
     def commits(self) -> np.ndarray:
         """The commit log rows read so far (structured array of COMMIT_DTYPE)."""
@@ -1577,7 +1587,7 @@ def _open_h5(path: Path, *, swmr: bool, mode: str = "r") -> h5py.File:
     try:
         if mode == "r":
             return h5py.File(path, "r", swmr=swmr, **_READ_KW)
-        return h5py.File(path, mode, libver=_LIBVER)
+        return h5py.File(path, mode, libver=_LIBVER, locking=False)
     except (OSError, RuntimeError) as exc:
         text = str(exc)
         if "already open for write" in text or "consistency flags" in text:
@@ -1651,9 +1661,12 @@ def _as_str(value: Any) -> str | None:
     return value.decode("utf-8", "replace") if isinstance(value, bytes) else str(value)
 
 
-def _events_frame(ds: h5py.Dataset | None) -> pd.DataFrame:
+def _rows(ds: h5py.Dataset | None, dtype: np.dtype) -> np.ndarray:
+    return ds[()] if ds is not None else np.zeros(0, dtype)
+
+
+def _events_frame(rows: np.ndarray) -> pd.DataFrame:
     import pandas as pd
-    rows = ds[()] if ds is not None else np.zeros(0, EVENT_DTYPE)
     decode = (lambda col: [x.decode("utf-8", "replace") for x in rows[col]])
     return pd.DataFrame({"t_s": rows["t_s"].astype(np.float64), "kind": decode("kind"),
                          "channel": decode("channel"), "value": rows["value"].astype(np.float64),

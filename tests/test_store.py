@@ -184,6 +184,9 @@ def test_series_events_can_truth_round_trip(session_path):
                                           "value": 512.5, "note": "first hit"}]
         sev = s.events()
         assert sev["kind"].tolist() == ["setpoint"] and sev["value"].tolist() == [40.0]
+        raw = s.events_array()
+        assert raw.dtype == EVENT_DTYPE and raw["note"].tolist() == [b"next step"]
+        assert s.run("run-0001").events_array()["value"].tolist() == [512.5]
         assert s.run("run-0002").events().empty
         frames = s.can_frames()
         np.testing.assert_array_equal(frames, _frames(5))

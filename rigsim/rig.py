@@ -121,23 +121,26 @@ class _Physics:
         self._assembly_axial_m = float(self._solve(
             self.geometry, speed_rpm=0.0, preload_N=pre.assembly_preload_N,
             mode="spring", strict=True).axial_displacement_m)
-        self._ref_axial_cache: dict[float, float] = {}
+        self._ref_axial_cache: dict[tuple, np.ndarray] = {}
 
-    def _mode_kwargs(self, speed_rpm: float, delta_T_C: float) -> dict:
+    def _mode_kwargs(self, speed_rpm: float, delta_T_C: float, radial_load_N=0.0) -> dict:
         """solve() arguments for the rig's preload arrangement at this operating point.
 
-        Rigid and elastic preloads keep the rings where assembly put them (at standstill), plus
-        the thermal interference; solve() defines its rigid reference at the SAME speed, so the
-        offset from that reference to the assembly position is added.
+        Rigid and elastic preloads keep the rings where assembly put them (at standstill, no
+        radial load), plus the thermal interference. solve() defines its rigid reference at the
+        SAME speed and radial load (where the preload would be the nominal one), so the offset
+        from that reference to the assembly position is added, point by point.
         """
         pre = self.d.preload
         if pre.mode == "spring":
             return {"mode": "spring"}
-        if speed_rpm not in self._ref_axial_cache:
-            self._ref_axial_cache[speed_rpm] = float(self._solve(
+        loads = np.asarray(radial_load_N, dtype=float)
+        key = (float(speed_rpm), loads.tobytes())
+        if key not in self._ref_axial_cache:
+            self._ref_axial_cache[key] = np.asarray(self._solve(
                 self.geometry, speed_rpm=speed_rpm, preload_N=pre.assembly_preload_N,
-                mode="spring", strict=True).axial_displacement_m)
-        offset = (self._assembly_axial_m - self._ref_axial_cache[speed_rpm]
+                radial_load_N=loads, mode="spring", strict=True).axial_displacement_m)
+        offset = (self._assembly_axial_m - self._ref_axial_cache[key]
                   + pre.thermal_interference_m_per_K * delta_T_C)
         kw = {"mode": pre.mode, "axial_offset_m": offset}
         if pre.mode == "elastic":
@@ -164,7 +167,7 @@ class _Physics:
         loads = np.concatenate([[0.0], np.geomspace(1e-3, 1.0, 48) * max_load_N])
         s = self._solve(self.geometry, speed_rpm=speed_rpm, delta_T_C=dT,
                         preload_N=self.d.preload.assembly_preload_N, radial_load_N=loads,
-                        **self._mode_kwargs(speed_rpm, dT))
+                        **self._mode_kwargs(speed_rpm, dT, loads))
         ok = np.asarray(s.converged)
         if not ok[0] or ok.sum() < 8:
             from rigsim.errors import ConvergenceError
@@ -508,10 +511,11 @@ class _Stats:
         for k, x in clean.items():
             if k not in self.s1 or not len(x):
                 continue
-            self.s1[k] += float(np.sum(x))
-            self.s2[k] += float(np.dot(x, x))
-            self.lo[k] = min(self.lo[k], float(x.min()))
-            self.hi[k] = max(self.hi[k], float(x.max()))
+            # plain reductions (no BLAS call: its threads contend on a shared machine)
+            self.s1[k] += float(np.add.reduce(x))
+            self.s2[k] += float(np.add.reduce(x * x))
+            self.lo[k] = min(self.lo[k], float(np.minimum.reduce(x)))
+            self.hi[k] = max(self.hi[k], float(np.maximum.reduce(x)))
         self.n += len(next(iter(clean.values())))
 
     def rms(self, k: str) -> float:
@@ -704,6 +708,16 @@ class _VibrationRun(RunSim):
                 if c.measures.endswith("acceleration") else 0.0)
             self._background[c.name] = (sos, rms / gain) if rms > 0 else None
         self._cycles_per_sample = (self.speed_rpm / 60.0) / fs
+        names = [c.name for c in d.channels]
+        self._stack = np.stack([self._tables[n] for n in names], axis=1)   # (n_tab + 1, n_ch)
+        # lines: per frequency, the phasor over one frame and every channel's amplitude
+        by_freq: dict[float, dict[int, complex]] = {}
+        for ci, n in enumerate(names):
+            for f, amp in self._lines[n]:
+                by_freq.setdefault(f, {})[ci] = amp
+        k = np.arange(FRAME)
+        self._line_phasors = [(f, np.exp(2j * np.pi * f / fs * k), amps)
+                              for f, amps in sorted(by_freq.items())]
 
     def _dc_level(self, name: str) -> float:
         return float(np.mean(self._tables[name][:-1]))
@@ -741,31 +755,32 @@ class _VibrationRun(RunSim):
         return out
 
     def _clean_frame(self, frame, start, stop, state):
-        n = np.arange(start, stop, dtype=np.float64)
-        cyc = n * self._cycles_per_sample
+        m = stop - start
+        cyc = np.arange(start, stop, dtype=np.float64) * self._cycles_per_sample
         pos = (cyc - np.floor(cyc)) * _TABLE
-        i0 = pos.astype(np.int64)
-        w = pos - i0
+        i0 = pos.astype(np.intp)
+        w = (pos - i0)[:, None]
+        lo = self._stack[i0]
+        x_all = lo + w * (self._stack[i0 + 1] - lo)          # (m, n_ch), linear interpolation
         fs = self.sample_rate_Hz
+        for f, phasor, amps in self._line_phasors:
+            shift = np.exp(2j * np.pi * f / fs * start)
+            re, im = phasor.real[:m], phasor.imag[:m]
+            for ci, amp in amps.items():
+                c = amp * shift
+                x_all[:, ci] += c.real * re - c.imag * im
         data = {}
         for ci, c in enumerate(self._rig._d.channels):
-            tab = self._tables[c.name]
-            x = tab[i0] + w * (tab[i0 + 1] - tab[i0])
-            lines = self._lines[c.name]
-            if lines:
-                k = np.arange(stop - start)
-                for f, amp in lines:
-                    step = 2 * np.pi * f / fs
-                    x += np.real(amp * np.exp(1j * (step * start)) * np.exp(1j * step * k))
+            x = np.ascontiguousarray(x_all[:, ci])
             bg = self._background[c.name]
             if bg is not None:
                 sos, scale = bg
                 zi = state.get(("bg", ci))
                 if zi is None:
                     zi = np.zeros((sos.shape[0], 2))
-                white = self._noise(ci, _STREAM_BACKGROUND, frame)[:stop - start]
+                white = self._noise(ci, _STREAM_BACKGROUND, frame)[:m]
                 y, state[("bg", ci)] = _signal.sosfilt(sos, white, zi=zi)
-                x = x + scale * y
+                x += scale * y
             data[c.name] = x
         return data
 

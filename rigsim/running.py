@@ -120,37 +120,45 @@ def solve_periodic(rotor, laws: list[SupportLaw], bearing_z_m: list[float],
     blend = [1.0]          # continuation: the nonlinear law blended with the linear spring
 
     def bearing_forces(U_x, U_y):
+        """Correction forces (harmonics) and support forces (time) for displacement harmonics
+        of shape (..., nb, H+1): every leading axis is a batch (the Jacobian's columns)."""
         ux = _irfft(U_x, N)
         uy = _irfft(U_y, N)
         r = np.hypot(ux, uy)
         lam = blend[0]
-        g = np.stack([lam * law.force(r[b]) + (1 - lam) * klin[b, 0] * r[b]
-                      for b, law in enumerate(laws)])
+        g = np.stack([lam * law.force(r[..., b, :]) + (1 - lam) * klin[b, 0] * r[..., b, :]
+                      for b, law in enumerate(laws)], axis=-2)
         with np.errstate(invalid="ignore", divide="ignore"):
             unit_x = np.where(r > 0, ux / r, 0.0)
             unit_y = np.where(r > 0, uy / r, 0.0)
-        sx, sy = g * unit_x, g * unit_y                  # support force magnitude, x and y
+        sx, sy = g * unit_x, g * unit_y                  # support force, x and y
         cx = -sx + klin * ux
         cy = -sy + klin * uy
-        return (np.fft.rfft(cx, axis=-1)[:, :H + 1], np.fft.rfft(cy, axis=-1)[:, :H + 1],
+        return (np.fft.rfft(cx, axis=-1)[..., :H + 1], np.fft.rfft(cy, axis=-1)[..., :H + 1],
                 sx, sy, r)
 
     def respond(CX, CY, rows):
-        fx = np.concatenate([CX, EX], axis=0)             # (nb + 2, H+1)
-        fy = np.concatenate([CY, EY], axis=0)
-        return (np.einsum("rjh,jh->rh", Hm[rows], fx), np.einsum("rjh,jh->rh", Hm[rows], fy))
+        ext_shape = CX.shape[:-2] + EX.shape
+        fx = np.concatenate([CX, np.broadcast_to(EX, ext_shape)], axis=-2)   # (..., nb+2, H+1)
+        fy = np.concatenate([CY, np.broadcast_to(EY, ext_shape)], axis=-2)
+        Hr = Hm[rows]
+        return (np.einsum("rjh,...jh->...rh", Hr, fx), np.einsum("rjh,...jh->...rh", Hr, fy))
 
     def pack(Ux, Uy):
-        return np.concatenate([Ux.real.ravel(), Ux[:, 1:].imag.ravel(),
-                               Uy.real.ravel(), Uy[:, 1:].imag.ravel()])
+        lead = Ux.shape[:-2]
+        return np.concatenate([Ux.real.reshape(lead + (-1,)),
+                               Ux[..., 1:].imag.reshape(lead + (-1,)),
+                               Uy.real.reshape(lead + (-1,)),
+                               Uy[..., 1:].imag.reshape(lead + (-1,))], axis=-1)
 
     def unpack(v):
         n_re, n_im = nb * (H + 1), nb * H
-        parts = np.split(v, np.cumsum([n_re, n_im, n_re]))
+        lead = v.shape[:-1]
+        parts = np.split(v, np.cumsum([n_re, n_im, n_re]), axis=-1)
         out = []
         for re, im in ((parts[0], parts[1]), (parts[2], parts[3])):
-            U = re.reshape(nb, H + 1).astype(complex)
-            U[:, 1:] += 1j * im.reshape(nb, H)
+            U = re.reshape(lead + (nb, H + 1)).astype(complex)
+            U[..., 1:] += 1j * im.reshape(lead + (nb, H))
             out.append(U)
         return out
 
@@ -197,18 +205,15 @@ def solve_periodic(rotor, laws: list[SupportLaw], bearing_z_m: list[float],
                             residual=res, contact_fraction=loose)
 
 
-def _newton(fun, x: np.ndarray, tol: float, max_iter: int = 40) -> tuple[np.ndarray, bool]:
+def _newton(fun, x: np.ndarray, tol: float, max_iter: int = 30) -> tuple[np.ndarray, bool]:
+    """Damped Newton; the finite-difference Jacobian in one batched call of ``fun``."""
     r = fun(x)
+    h = 1e-7
     for _ in range(max_iter):
         norm = float(np.abs(r).max())
         if norm < tol:
             return x, True
-        h = 1e-7
-        J = np.empty((len(r), len(x)))
-        for i in range(len(x)):
-            xp = x.copy()
-            xp[i] += h
-            J[:, i] = (fun(xp) - r) / h
+        J = ((fun(x[None, :] + h * np.eye(len(x))) - r[None, :]) / h).T
         try:
             dx = np.linalg.solve(J, -r)
         except np.linalg.LinAlgError:

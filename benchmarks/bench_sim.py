@@ -1,0 +1,66 @@
+"""Benchmark of the software rig: simulated time per CPU second, in blocks.
+
+One simulated hour (and, to show that memory does not grow with duration, a quarter of it) of
+
+- a vibration run at 10 000 rpm: 4 channels at 25.6 kS/s, blocks of 25 600 samples;
+- impact runs at standstill: 4 channels, a hit every 2 s, blocks of 25 600 samples.
+
+Printed per case: samples per second (all channels), the real-time factor beside the target
+(baseline: real time, 1x; targets 200x for vibration and 50x for impact runs on one core), and
+the peak of Python heap memory traced during the run (tracemalloc) for both durations: equal
+peaks show memory independent of duration. Run: ``python benchmarks/bench_sim.py [--hours H]``.
+Figures depend on the machine and its load.
+"""
+from __future__ import annotations
+
+import argparse
+import time
+import tracemalloc
+
+from rigsim.rig import Rig
+
+BLOCK = 25600
+TARGETS = {"vibration": 200.0, "impact": 50.0}
+
+
+def _consume(run) -> int:
+    n = 0
+    for block in run.blocks(BLOCK):
+        n += sum(len(v) for v in block.data.values())
+    return n
+
+
+def _case(kind: str, duration_s: float) -> dict:
+    rig = Rig.from_file(None, seed=1)
+    if kind == "vibration":
+        rig.set_speed(10000.0)
+        rig.advance(10.0)
+    tracemalloc.start()
+    t0 = time.process_time()
+    run = (rig.vibration_run(duration_s) if kind == "vibration"
+           else rig.impact_run(int(duration_s / 2.0), 2.0))
+    n = _consume(run)
+    cpu = time.process_time() - t0
+    _, peak = tracemalloc.get_traced_memory()
+    tracemalloc.stop()
+    return {"cpu_s": cpu, "samples": n, "peak_MB": peak / 1e6, "sim_s": run.duration_s}
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--hours", type=float, default=1.0)
+    args = parser.parse_args()
+    long_s = 3600.0 * args.hours
+    print(f"{'case':<10} {'simulated':>10} {'CPU s':>8} {'MS/s':>8} {'x real time':>12} "
+          f"{'target':>7} {'ratio':>6} {'peak MB':>8}")
+    for kind in ("vibration", "impact"):
+        for duration in (long_s / 4, long_s):
+            r = _case(kind, duration)
+            rt = r["sim_s"] / r["cpu_s"]
+            print(f"{kind:<10} {r['sim_s']:>9.0f}s {r['cpu_s']:>8.1f} "
+                  f"{r['samples'] / r['cpu_s'] / 1e6:>8.2f} {rt:>11.0f}x "
+                  f"{TARGETS[kind]:>6.0f}x {rt / TARGETS[kind]:>6.2f} {r['peak_MB']:>8.1f}")
+
+
+if __name__ == "__main__":
+    main()

@@ -27,6 +27,7 @@ import numpy as np
 
 from rigsim.errors import AnalysisError
 
+
 class NoHitsError(AnalysisError):
     """A force record without a single hit: a fact about the run, not a failure to compute."""
 
@@ -112,7 +113,7 @@ def find_triggers(force: np.ndarray, sample_rate_Hz: float, settings: TriggerSet
     if not np.isfinite(level) or level <= 0:
         return np.zeros(0, dtype=np.int64), float(level), settings.polarity * offset
     rearm = settings.hysteresis_fraction * level
-    holdoff = max(1, int(round(settings.holdoff_s * sample_rate_Hz)))
+    holdoff = max(1, round(settings.holdoff_s * sample_rate_Hz))
     above = np.flatnonzero((f[1:] >= level) & (f[:-1] < level)) + 1
     below = f < rearm
     triggers: list[int] = []
@@ -132,12 +133,12 @@ def block_layout(triggers: np.ndarray, sample_rate_Hz: float,
                  settings: TriggerSettings = TriggerSettings()) -> tuple[int, int]:
     """``(pre_trigger_samples, block_samples)`` for the given triggers and settings."""
     if settings.block_length_s is not None:
-        block = int(round(settings.block_length_s * sample_rate_Hz))
+        block = round(settings.block_length_s * sample_rate_Hz)
     else:
-        longest = int(round(settings.max_block_length_s * sample_rate_Hz))
+        longest = round(settings.max_block_length_s * sample_rate_Hz)
         spacing = np.diff(triggers)
         block = min(longest, int(0.9 * spacing.min())) if spacing.size else longest
-    pre = int(round(settings.pre_trigger_s * sample_rate_Hz))
+    pre = round(settings.pre_trigger_s * sample_rate_Hz)
     pre = min(pre, block // 10)
     if block < 16:
         raise AnalysisError(f"hit block of {block} samples is too short (hits too close together?)")
@@ -336,7 +337,7 @@ def process_hits(force: np.ndarray, response: np.ndarray, sample_rate_Hz: float,
 
     decay_rate = decay_rate_for(exponential_end_value, block, pre, sample_rate_Hz)
     w_exp = exponential_window(block, pre, sample_rate_Hz, decay_rate)
-    taper = int(round(taper_s * sample_rate_Hz))
+    taper = round(taper_s * sample_rate_Hz)
 
     hits: list[Hit] = []
     for i, trig in enumerate(triggers):

@@ -33,11 +33,16 @@ from typing import Any
 import numpy as np
 
 from analysis.frf import FRF, ROLE_QUANTITY, hit_spectra
-from analysis.impact import (CheckSettings, HitBlocks, NoHitsError, TriggerSettings,
-                             process_hits)
+from analysis.impact import CheckSettings, HitBlocks, NoHitsError, TriggerSettings, process_hits
 from analysis.stiffness import ImpactStiffness, StiffnessSettings, impact_stiffness
-from analysis.trend import (StiffnessTrend, VibrationChange, VibrationPoint, stiffness_trend,
-                            vibration_change, window_mean)
+from analysis.trend import (
+    StiffnessTrend,
+    VibrationChange,
+    VibrationPoint,
+    stiffness_trend,
+    vibration_change,
+    window_mean,
+)
 from analysis.vibration import SignalVibration, defect_lines, vibration_metrics
 from rigsim.errors import AnalysisError, BadFileError, ConfigError, RigError
 from rigsim.version import SOFTWARE
@@ -296,7 +301,7 @@ def _analyze_impact(run, settings: AnalysisSettings, warnings: list[str]) -> Imp
                         f"{response.sample_rate_Hz:g} Hz: rates differ, no FRF")
         return out
     # align the two channels on session time (sample n at t_first_s + n / fs)
-    shift = int(round((response.t_first_s - force.t_first_s) * fs))
+    shift = round((response.t_first_s - force.t_first_s) * fs)
     f_start, x_start = max(0, shift), max(0, -shift)
     n = min(len(force) - f_start, len(response) - x_start)
     if n <= 0:

@@ -13,9 +13,9 @@ import sys
 from dataclasses import dataclass
 
 import numpy as np
+from sdof import LinearStructure, Pulse, impact_record
 
 from daq.store import SeriesSpec, SessionWriter, SignalSpec
-from sdof import LinearStructure, Pulse, impact_record
 
 FS = 25_600.0
 FORCE = SignalSpec("force", "hammer_force", "N", FS, location="nose", direction="x",

@@ -116,7 +116,7 @@ def impact_record(structure: LinearStructure, pulses: list[Pulse], *, duration_s
     """``(force, response)`` records at ``sample_rate_Hz``: exact at ``oversampling`` x the rate,
     decimated (FIR anti-alias, zero phase, delay compensated), then noise, then clipping of the force channel."""
     fine_rate = sample_rate_Hz * oversampling
-    n_fine = int(round(duration_s * fine_rate))
+    n_fine = round(duration_s * fine_rate)
     t = np.arange(n_fine) / fine_rate
     force = np.zeros(n_fine)
     response = np.zeros(n_fine)

@@ -11,8 +11,8 @@ import pytest
 
 pytest.importorskip("rigsim.rig")
 
-from analysis.session import AnalysisSettings, analyze_session  # noqa: E402
-from analysis.trend import stiffness_trend  # noqa: E402
+from analysis.session import AnalysisSettings, analyze_session
+from analysis.trend import stiffness_trend
 
 TEMPERATURES_C = (20.0, 40.0, 60.0)
 SPEED_RPM = 5000.0

@@ -107,7 +107,7 @@ def test_csv_tables_of_runs_and_hits(analysed):
 
 def test_uff_58_with_units_readable_by_pyuff(analysed, campaign):
     pyuff = pytest.importorskip("pyuff")
-    out, result = analysed
+    out, _ = analysed
     sets = pyuff.UFF(str(out / "campaign_run-0001.uff")).read_sets()
     assert [s["type"] for s in sets] == [164, 58, 58]
     assert sets[0]["units_code"] == 1
@@ -186,7 +186,7 @@ def test_session_without_impact_runs_and_run_without_force(tmp_path, capsys):
 def test_crashed_session_is_analysed_up_to_its_commit_log(tmp_path, capsys):
     path = tmp_path / "crashed.h5"
     proc = subprocess.run([sys.executable, str(HERE / "analysis_sessions.py"), str(path)],
-                          cwd=HERE, capture_output=True, text=True, timeout=120)
+                          cwd=HERE, capture_output=True, text=True, timeout=120, check=False)
     assert proc.returncode == 3, proc.stderr
     before = digest(path)
     assert main(["analyze", str(path)]) == 0

@@ -3,12 +3,20 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
+from sdof import LinearStructure, Pulse, impact_record, rig_like_sdof
 
 from analysis.frf import hit_spectra
-from analysis.impact import (CheckSettings, TriggerSettings, exponential_window, find_triggers,
-                             force_window, overload_detail, process_hits, pulse_extent)
+from analysis.impact import (
+    CheckSettings,
+    TriggerSettings,
+    exponential_window,
+    find_triggers,
+    force_window,
+    overload_detail,
+    process_hits,
+    pulse_extent,
+)
 from rigsim.errors import AnalysisError
-from sdof import LinearStructure, Pulse, impact_record, rig_like_sdof
 
 FS = 25_600.0
 SPACING = 0.25
@@ -34,7 +42,7 @@ def mixed_record():
 
 def test_triggers_one_per_hit_in_time_order_with_holdoff(mixed_record):
     force, _ = mixed_record
-    triggers, level, offset = find_triggers(force, FS, TriggerSettings())
+    triggers, _, offset = find_triggers(force, FS, TriggerSettings())
     assert triggers.size == 8                     # the double hit does not trigger twice
     assert np.all(np.diff(triggers) > 0)
     expected = np.array(hit_times(8)) * FS
@@ -70,7 +78,7 @@ def test_each_bad_hit_rejected_for_its_reason(mixed_record):
 
 def test_clean_short_pulses_are_not_double_hits():
     """The spectral "PSD of the PSD" test flags these; the time-domain test must not."""
-    pulses = [Pulse(t, tau, 300.0) for t, tau in zip(hit_times(4), (0.1e-3, 0.2e-3, 0.5e-3, 1e-3))]
+    pulses = [Pulse(t, tau, 300.0) for t, tau in zip(hit_times(4), (0.1e-3, 0.2e-3, 0.5e-3, 1e-3), strict=True)]
     force, response = impact_record(rig_like_sdof(), pulses, duration_s=1.1, force_noise_N=0.05,
                                     response_noise=5e-8)
     hb = process_hits(force, response, FS, band_Hz=(5.0, 1000.0))

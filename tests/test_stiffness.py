@@ -7,13 +7,19 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
+from sdof import LinearStructure, Pulse, impact_record, rig_like_sdof, two_dof
 
 from analysis.frf import hit_spectra
 from analysis.impact import process_hits
-from analysis.stiffness import (StiffnessSettings, bootstrap_static_stiffness, fit_modes,
-                                fit_static_stiffness, impact_stiffness, min_dynamic_stiffness)
+from analysis.stiffness import (
+    StiffnessSettings,
+    bootstrap_static_stiffness,
+    fit_modes,
+    fit_static_stiffness,
+    impact_stiffness,
+    min_dynamic_stiffness,
+)
 from rigsim.errors import AnalysisError
-from sdof import LinearStructure, Pulse, impact_record, rig_like_sdof, two_dof
 
 FS = 25_600.0
 
@@ -78,7 +84,7 @@ def test_two_dof_static_and_both_modes():
     assert abs(result.static.stiffness_N_per_m / k - 1) < 0.01
     assert abs(result.modal.static_stiffness_N_per_m / k - 1) < 0.01
     assert len(result.modal.modes) == 2
-    for mode, (f_n, zeta) in zip(result.modal.modes, structure.modes()):
+    for mode, (f_n, zeta) in zip(result.modal.modes, structure.modes(), strict=True):
         assert abs(mode.natural_frequency_Hz / f_n - 1) < 0.001
         assert abs(mode.damping_ratio / zeta - 1) < 0.05
     # the first mode's modal stiffness is that mode's own: far above the static stiffness
@@ -113,10 +119,10 @@ def test_too_few_bins_is_a_clear_error():
 
 
 def test_bootstrap_is_seeded_and_reproducible(sdof_result):
-    structure, hits, result = sdof_result
+    _, hits, _ = sdof_result
     spectra = hit_spectra(hits.force, hits.response, FS)
     idx = np.flatnonzero(hits.accepted)
-    kwargs = dict(f_lo_Hz=5.0, f_hi_Hz=330.0, decay_rate_per_s=hits.decay_rate_per_s)
+    kwargs = {"f_lo_Hz": 5.0, "f_hi_Hz": 330.0, "decay_rate_per_s": hits.decay_rate_per_s}
     s = StiffnessSettings(n_bootstrap=50, seed=4)
     one = bootstrap_static_stiffness(spectra, idx, s, **kwargs)
     two = bootstrap_static_stiffness(spectra, idx, s, **kwargs)

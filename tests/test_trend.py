@@ -5,7 +5,7 @@ import numpy as np
 import pytest
 import scipy.stats
 
-from analysis.trend import (VibrationPoint, stiffness_trend, vibration_change, window_mean)
+from analysis.trend import VibrationPoint, stiffness_trend, vibration_change, window_mean
 from rigsim.errors import AnalysisError
 
 

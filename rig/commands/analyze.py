@@ -55,8 +55,15 @@ def register(app: typer.Typer) -> None:
         """Analyse sessions: impact stiffness, vibration metrics, trends (read-only on the sessions)."""
         import json
 
-        from analysis.session import (AnalysisSettings, analyze_sessions, session_paths,
-                                      with_options, write_csv, write_json, write_uff)
+        from analysis.session import (
+            AnalysisSettings,
+            analyze_sessions,
+            session_paths,
+            with_options,
+            write_csv,
+            write_json,
+            write_uff,
+        )
         from rig.console import err_console, progress_callback
 
         if estimator not in ("H1", "H2"):

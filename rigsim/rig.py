@@ -640,7 +640,10 @@ def _free_decay(coef: np.ndarray, poles: np.ndarray, fs: float, max_samples: int
     out = np.zeros(int(n_k.max()))
     for c, p, n in zip(coef, poles, n_k):
         if n > 0:
-            out[:n] += 2.0 * np.real(c * np.exp(p * np.arange(n) / fs))
+            # e^{p n / fs} as a running product (relative error ~ n * 1e-16, far below 1e-7)
+            z = np.full(n, np.exp(p / fs))
+            z[0] = c
+            out[:n] += 2.0 * np.cumprod(z).real
     return out
 
 

@@ -122,22 +122,23 @@ def main() -> None:
     points = sweep(n, args.seed)
 
     solve(geom, **sweep(64, args.seed + 1))    # warm-up (imports, caches)
-    start = time.perf_counter()
+    start, cpu = time.perf_counter(), time.process_time()
     state = solve(geom, **points, strict=True)
-    t_vector = time.perf_counter() - start
+    t_vector, c_vector = time.perf_counter() - start, time.process_time() - cpu
 
-    start = time.perf_counter()
+    start, cpu = time.perf_counter(), time.process_time()
     rows = [baseline_point(geom, points["speed_rpm"][i], points["delta_T_C"][i], points["preload_N"][i])
             for i in range(m)]
-    t_base_m = time.perf_counter() - start
-    t_base = t_base_m / m * n
+    t_base_m, c_base_m = time.perf_counter() - start, time.process_time() - cpu
+    t_base, c_base = t_base_m / m * n, c_base_m / m * n
 
     print(f"bearing model, {n} operating points (B7007C, spring, 0-20000 rpm x 0-60 K x 100-1000 N)")
     print(f"  vectorised Newton (rigsim.bearing.solve): {t_vector:8.2f} s  ({t_vector / n * 1e6:.0f} us/point)")
     scaled = "" if m == n else f", timed on {m} points and scaled x{n / m:.0f}"
     print(f"  baseline: loop of scipy.optimize.root   : {t_base:8.2f} s  "
           f"({t_base_m / m * 1e3:.2f} ms/point{scaled})")
-    print(f"  ratio {t_base / t_vector:.1f}x   target >= 50x")
+    print(f"  ratio {t_base / t_vector:.1f}x wall clock, {c_base / c_vector:.1f}x CPU time "
+          f"({c_vector:.2f} s vs {c_base:.1f} s)   target >= 50x")
     print(f"  baseline converged at {sum(r['converged'] for r in rows)} of {m} points; "
           f"vectorised at {int(np.sum(state.converged))} of {n}")
     print("  largest relative difference, vectorised vs baseline (target <= 1e-8):")

@@ -340,6 +340,14 @@ def test_points_solved_together_equal_points_solved_alone():
             assert getattr(together, key)[i] == pytest.approx(float(getattr(alone, key)), rel=1e-9)
 
 
+def test_progress_callback_reaches_one(monkeypatch):
+    monkeypatch.setattr(bearing, "_BLOCK_POINTS", 4)
+    calls = []
+    solve(B7007C, speed_rpm=np.linspace(0, 20000, 10), callback=lambda f, m: calls.append((f, m)))
+    fractions = [f for f, _ in calls]
+    assert len(calls) >= 3 and fractions == sorted(fractions) and fractions[-1] == 1.0
+
+
 def test_broadcast_shape_and_records():
     s = solve(B7007C, speed_rpm=np.array([0.0, 5000.0])[:, None], delta_T_C=np.array([0.0, 20.0, 40.0]))
     assert s.contact_angle_inner_deg.shape == (2, 3)
@@ -367,8 +375,8 @@ def test_wide_sweeps_converge(case):
     ball riding on the outer race alone is barely held: no point may fail."""
     rng = np.random.default_rng(7)
     n = 120
-    common = dict(speed_rpm=rng.uniform(0, 25000, n), delta_T_C=rng.uniform(-20, 80, n),
-                  preload_N=rng.uniform(0, 1000, n), radial_load_N=rng.uniform(0, 800, n))
+    common = {"speed_rpm": rng.uniform(0, 25000, n), "delta_T_C": rng.uniform(-20, 80, n),
+              "preload_N": rng.uniform(0, 1000, n), "radial_load_N": rng.uniform(0, 800, n)}
     extra = {
         "spring": {"radial_load_N": rng.uniform(0, 3000, n)},
         "rigid": {"mode": "rigid", "axial_offset_m": rng.uniform(-20e-6, 10e-6, n)},

@@ -94,3 +94,42 @@ def test_demo_report_is_complete(demo) -> None:
     session = next(t for t in parsed.tables if t["caption"] == "Session")
     values = dict(row for row in session["rows"])
     assert values["exit status"] == "success" and len(values["session uuid"]) == 36
+
+
+def test_report_from_the_result_json_uses_the_session_beside_it(demo, tmp_path) -> None:
+    _, folder = demo
+    out = tmp_path / "again.html"
+    assert main(["report", str(folder / "result.json"), "--out", str(out)]) == 0
+    parsed = parse_report(out.read_text(encoding="utf-8"))
+    assert_complete(parsed)
+    hits = next(t for t in parsed.tables if t["caption"].endswith("hits and their verdicts"))
+    assert all(row[1] != "—" for row in hits["rows"])   # hit times recomputed from the session
+
+
+def test_recommend_prints_a_setpoint_or_says_out_of_reach(demo, capsys) -> None:
+    _, folder = demo
+    result = json.loads((folder / "result.json").read_text())
+    k = sorted(r["static_stiffness_N_per_m"] for r in result["runs"] if r["kind"] == "impact")
+    target = 0.5 * (k[0] + k[-1])
+    assert main(["recommend", str(folder / "result.json"), "--target-stiffness", str(target),
+                 "--target-vibration-change", "-99"]) == 0
+    out = capsys.readouterr().out
+    setpoint = float(out.split("set the bearing temperature to ")[1].split(" C")[0])
+    assert 20.0 < setpoint < 45.0
+    assert "95 % interval" in out and "out of reach" in out
+
+
+@pytest.mark.parametrize("args, message", [
+    (["report", "nope.h5", "--out", "r.html"], "nope.h5: no such file"),
+    (["report", "{json}", "--out", "r.txt"], "the report is an HTML file"),
+    (["recommend", "{json}"], "give --target-stiffness"),
+    (["recommend", "{plan}", "--target-stiffness", "7e6"], "not a readable JSON file"),
+    (["demo", "{tmp}/d", "--plan", "no-such-plan"], "no-such-plan"),
+])
+def test_bad_input_is_one_line_and_exit_2(demo, tmp_path, capsys, args, message) -> None:
+    _, folder = demo
+    args = [a.format(json=folder / "result.json", plan=folder.parent / "reduced.toml",
+                     tmp=tmp_path) for a in args]
+    assert main(args) == 2
+    err = capsys.readouterr().err
+    assert err.startswith("error: ") and message in err and err.count("\n") == 1

@@ -43,9 +43,14 @@ def register(app: typer.Typer) -> None:
                                               help="Highest bearing temperature to consider, °C."),
     ) -> None:
         """Print the bearing temperature setpoint that reaches a stiffness or vibration target."""
+        from analysis.report import load_result
         from analysis.report import recommend as recommend_setpoint
         from rig.console import console, progress_callback
 
+        if target_stiffness is None and target_vibration_change is None:
+            raise ConfigError("give --target-stiffness N_PER_M and/or "
+                              "--target-vibration-change PERCENT")
+        load_result(result)     # a bad file is one line, before any progress is drawn
         with progress_callback("fit") as callback:
             answers, warnings = recommend_setpoint(
                 result, target_stiffness_N_per_m=target_stiffness,

@@ -1,0 +1,96 @@
+"""The default rig reproduces the paper's stiffness trend as the analysis measures it; the
+contrast rig (nominal 300 N spring preload) does not. Temperatures are reached the way the paper
+did: the heater controller soaks the rig for 8 h at each setpoint (simulated time)."""
+from __future__ import annotations
+
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from rigsim.rig import Rig
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+from test_rig import _concat, _h1_static_stiffness  # noqa: E402
+
+FS = 25600.0
+RIGS = Path(__file__).resolve().parents[1] / "rigsim" / "rigs"
+
+
+def _soaked(rig: Rig, setpoint_C: float) -> float:
+    rig.set_setpoint(setpoint_C)
+    rig.advance(8 * 3600.0)
+    return rig.bearing_temperature_C
+
+
+def _measured_stiffness(rig: Rig) -> tuple[float, float]:
+    run = rig.impact_run(6, 0.5)
+    blocks = list(run.blocks(16384))
+    k = _h1_static_stiffness(_concat(blocks, "force"), _concat(blocks, "disp_nose_x"), FS, 0.4)
+    return k, run.truth()["static_stiffness_N_per_m"]
+
+
+@pytest.fixture(scope="module")
+def stiffness_trend():
+    out = {}
+    for name in ("default.toml", "nominal-300N.toml"):
+        rig = Rig.from_file(RIGS / name, seed=21)
+        rows = []
+        for setpoint in (20.0, 40.0, 60.0):
+            temperature = _soaked(rig, setpoint)
+            rows.append((temperature, *_measured_stiffness(rig)))
+        out[name] = np.array(rows)
+    return out
+
+
+def test_default_rig_stiffness_trend_as_measured(stiffness_trend):
+    rows = stiffness_trend["default.toml"]
+    T, k_measured, k_true = rows.T
+    np.testing.assert_allclose(T, [20.0, 40.0, 60.0], atol=0.3)       # the soak holds
+    np.testing.assert_allclose(k_measured, k_true, rtol=0.02)         # H1 finds the truth
+    assert k_measured[0] == pytest.approx(6.67e6, rel=0.10)           # paper: 6.67e6 at 20 C
+    slope = np.polyfit(T, k_measured, 1)[0]
+    assert slope == pytest.approx(2.0e4, rel=0.25)                    # paper: 0.2e5 N/m per C
+    assert 0.09 < k_measured[-1] / k_measured[0] - 1 < 0.18           # paper: +12 % over 40 K
+
+
+def test_contrast_rig_stiffness_hardly_changes(stiffness_trend):
+    rows = stiffness_trend["nominal-300N.toml"]
+    T, k_measured, k_true = rows.T
+    np.testing.assert_allclose(k_measured, k_true, rtol=0.02)
+    assert abs(k_measured[-1] / k_measured[0] - 1) < 0.02             # ball growth alone
+
+
+def _vibration_change(name: str) -> dict:
+    rig = Rig.from_file(RIGS / name, seed=22)
+    out = {}
+    for setpoint in (20.0, 40.0):
+        _soaked(rig, setpoint)
+        for speed in (5000.0, 10000.0):
+            rig.set_speed(speed)
+            rig.advance(10.0)
+            out[(speed, setpoint)] = rig.vibration_run(1.0).truth()
+            rig.set_speed(0.0)
+            rig.advance(10.0)
+    return out
+
+
+def test_default_rig_vibration_falls_with_temperature_and_grows_with_speed():
+    v = _vibration_change("default.toml")
+    for speed in (5000.0, 10000.0):
+        cold, warm = v[(speed, 20.0)], v[(speed, 40.0)]
+        change = warm["rms_disp_nose_x"] / cold["rms_disp_nose_x"] - 1
+        # what the physics of this rig gives (docs/software-rig.md): a fall of about 20 %,
+        # from the bearing's running stiffness; the paper's 61-65 % is not reached
+        assert -0.35 < change < -0.10, (speed, change)
+        assert warm["preload_N"] > cold["preload_N"]
+    assert v[(10000.0, 20.0)]["rms_disp_nose_x"] > v[(5000.0, 20.0)]["rms_disp_nose_x"]
+    assert v[(10000.0, 40.0)]["rms_disp_nose_x"] > v[(5000.0, 40.0)]["rms_disp_nose_x"]
+
+
+def test_contrast_rig_vibration_hardly_changes():
+    v = _vibration_change("nominal-300N.toml")
+    for speed in (5000.0, 10000.0):
+        change = v[(speed, 40.0)]["rms_disp_nose_x"] / v[(speed, 20.0)]["rms_disp_nose_x"] - 1
+        assert abs(change) < 0.03, (speed, change)

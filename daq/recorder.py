@@ -62,6 +62,8 @@ DEFAULT_TRIGGER_LEVEL_N = 20.0
 DEFAULT_RECORD_LENGTH_S = 0.5
 _FILL_CHUNK = 1 << 22  # NaN filler is written in pieces of this many samples at most
 _HOLD_BLOCKS = 64  # blocks kept while waiting for every signal of a new run to start
+_BATCH_READS = 8  # queued reads the writer takes together
+_BATCH_SAMPLES = 1 << 23  # samples of one signal merged into one block at most
 
 
 @dataclass
@@ -589,6 +591,7 @@ class Recorder:
         self._next_disk_check = 0.0
         self._next_live = 0.0
         self._new_hits: list[Hit] = []
+        self._wake_main = False
 
     def _writer_main(self) -> None:
         heads: list[_Item | None] = [None] * len(self.sources)
@@ -611,13 +614,30 @@ class Recorder:
                 continue
             if data is not None:
                 heads[data.reader] = None
-                self._guarded(lambda item=data: self._w_item(item))
+                item = self._batch(data, heads, command)
+                self._guarded(lambda item=item: self._w_item(item))
                 self._housekeeping()
                 continue
             self._housekeeping()
             self._wake.wait(0.05)
 
     _writer_final_set = False
+
+    def _batch(self, first: _Item, heads: list, command: _Command | None) -> _Item:
+        """``first`` and the reads queued behind it (up to the next command): written together,
+        a signal's consecutive blocks become one block, and the file is flushed once for all."""
+        batch = [first]
+        q = self._queues[first.reader]
+        while len(batch) < _BATCH_READS:
+            try:
+                item = q.get_nowait()
+            except queue.Empty:
+                break
+            if command is not None and item.seq > command.seq:
+                heads[first.reader] = item
+                break
+            batch.append(item)
+        return batch[0] if len(batch) == 1 else _merge(batch)
 
     def _nothing_in_flight_before(self, seq: int) -> bool:
         return all(s is None or s > seq for s in self._inflight)
@@ -640,8 +660,10 @@ class Recorder:
             fn()
         except BaseException as exc:  # noqa: BLE001 -- the session fails with the reason
             self._writer_error(exc)
-        with self._cond:
-            self._cond.notify_all()
+        if self._wake_main:  # only what ends a wait; the main thread polls the rest 10 times/s
+            self._wake_main = False
+            with self._cond:
+                self._cond.notify_all()
 
     def _writer_error(self, exc: BaseException) -> None:
         reason = str(exc) if isinstance(exc, RigError) else f"{type(exc).__name__}: {exc}"
@@ -774,6 +796,7 @@ class Recorder:
             if state.writer is None and state.held:
                 self._create_run(state)
             state.complete = True
+            self._wake_main = True
         if state is not None and state.hits is not None and state.writer is not None:
             self._emit_final_hits(state)
 
@@ -790,6 +813,7 @@ class Recorder:
             if tb.size:
                 self._soak_tracker.update(tb, Tb)
             self._soak_tracker.tick(self._data_clock_s)
+            self._wake_main = self._soak_tracker.done or self._soak_tracker.timed_out
 
     def _w_source_event(self, event: SourceEvent) -> None:
         state = self._run
@@ -862,7 +886,7 @@ class Recorder:
             self._append_blocks(state, blocks)
 
     def _append_blocks(self, state: _OpenRun, blocks: list) -> None:
-        arrays: dict[str, np.ndarray] = {}
+        arrays: dict[str, list[np.ndarray]] = {}  # per signal: consecutive blocks to write as one
         flags: dict[str, int] = {}
         host_ns = 0
         for block in blocks:
@@ -894,9 +918,9 @@ class Recorder:
                 block_flags |= FLAG_GAP_BEFORE
                 self._fill(state, block.channel, jump, arrays, flags)
             t0 = state.t_first_s[block.channel] + state.written[block.channel] / fs
-            mask = clipped_mask(samples, info.range_min, info.range_max)
+            mask = _clipped(samples, info.range_min, info.range_max)
             channel = self._signal_state[block.channel]
-            if mask is not None and mask.any():
+            if mask is not None:
                 block_flags |= FLAG_CLIPPED
                 if not channel.in_overload:
                     k = int(np.argmax(mask))
@@ -911,11 +935,19 @@ class Recorder:
                 channel.in_overload = False
             if state.hits is not None and block.channel == state.hammer:
                 state.hits.feed(samples, t0)
-            if block.channel in arrays:  # a second block of the same channel in one read
+            pending = arrays.get(block.channel)
+            if pending is not None and (block_flags or flags[block.channel]
+                                        or sum(map(len, pending)) >= _BATCH_SAMPLES):
+                # a flagged block is committed on its own, so its flag marks exactly it
                 self._commit(state, arrays, flags, host_ns)
-                arrays, flags = {}, {}
-            arrays[block.channel] = samples
-            flags[block.channel] = block_flags
+                arrays.clear()
+                flags.clear()
+                pending = None
+            if pending is None:
+                arrays[block.channel] = [samples]
+                flags[block.channel] = block_flags
+            else:
+                pending.append(samples)
             host_ns = max(host_ns, int(block.host_time_ns))
             state.expected[block.channel] = block.first_sample + len(block.samples)
             self._signal_state[block.channel].next_counter = state.expected[block.channel]
@@ -932,7 +964,9 @@ class Recorder:
 
     def _commit(self, state: _OpenRun, arrays: dict, flags: dict, host_ns: int) -> None:
         if arrays:
-            state.writer.append_many(arrays, flags=flags, host_time_ns=host_ns or None)
+            blocks = {name: parts[0] if len(parts) == 1 else np.concatenate(parts)
+                      for name, parts in arrays.items()}
+            state.writer.append_many(blocks, flags=flags, host_time_ns=host_ns or None)
 
     def _fill(self, state: _OpenRun, name: str, n: int, arrays: dict, flags: dict) -> None:
         """NaN for ``n`` lost samples, so later samples keep their times."""
@@ -974,6 +1008,7 @@ class Recorder:
                                           value=hit.peak_N, note=hit.verdict)
             self._summary.n_hits += 1
             self._new_hits.append(hit)
+            self._wake_main = True
 
     # ---- live view -----------------------------------------------------------------------
     def _call_live(self) -> None:
@@ -1064,6 +1099,15 @@ def _signal_spec(c: ChannelInfo) -> SignalSpec:
                       location=c.location, direction=c.direction, sensor=c.sensor,
                       sensitivity=c.sensitivity, sensitivity_unit=c.sensitivity_unit,
                       range_min=c.range_min, range_max=c.range_max, dtype=c.dtype)
+
+
+def _clipped(x: np.ndarray, range_min: float, range_max: float) -> np.ndarray | None:
+    """The overload mask of a block, or None when nothing is at or beyond the range (checked
+    with min and max first: no mask is built for the common, clean block)."""
+    if x.size == 0 or (x.max() < range_max and x.min() > range_min):
+        return None
+    mask = clipped_mask(x, range_min, range_max)
+    return mask if mask is not None and mask.any() else None
 
 
 def _merge(items: list[_Item]) -> _Item:

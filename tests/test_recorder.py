@@ -188,20 +188,20 @@ def test_slow_writer_drops_with_gaps_bounded_queue_flat_memory(tmp_path: Path) -
     source = StreamingSource(block=block, fs=fs, n_signals=8, hits_every_s=10.0)
     memory = []
 
-    def slow() -> None:
-        time.sleep(0.15)
+    def slow() -> None:  # slower than the source even when it takes the whole queue at once
+        time.sleep(0.6)
         memory.append(tracemalloc.get_traced_memory()[0])
 
     tracemalloc.start()
     try:
         summary = Recorder([source], tmp_path / "slow.h5", queue_items=queue_items,
-                           writer_hook=slow).record_free(3.0)
+                           writer_hook=slow).record_free(2.0)
         peak = tracemalloc.get_traced_memory()[1]
     finally:
         tracemalloc.stop()
     assert summary.exit_status == "success", summary.reason
     assert summary.samples_lost > 0 and summary.max_queue_depth <= queue_items
-    produced = 3.0 * fs * 8 * 8  # bytes the source made
+    produced = 2.0 * fs * 8 * 8  # bytes the source made
     item = block * 8 * 8
     assert peak < (queue_items + 6) * item < produced / 2
     late = memory[len(memory) // 2:]

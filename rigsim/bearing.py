@@ -698,19 +698,20 @@ def _azimuth_cosines(z: int) -> np.ndarray:
 
 
 def thrust_equation_angle(total_conformity_distance_m, free_angle_rad, series_constant, ball_count,
-                          axial_load_N):
+                          axial_load_N, iterations: int = 60):
     """Harris's thrust equation at standstill, solved for the loaded contact angle beta (rad):
 
         F_a = Z K A^1.5 sin(beta) (cos(beta_0) / cos(beta) - 1)^1.5,   A = B D,
 
-    (Harris & Kotzalas vol. 1, ch. 7, ball bearing under thrust load), by bisection on (beta_0, pi/2).
+    (Harris & Kotzalas vol. 1, ch. 7, ball bearing under thrust load), by bisection on
+    (beta_0, pi/2): 60 halvings reach rounding, 30 (the solver's initial guess) 1e-9 rad.
     """
     a = np.asarray(total_conformity_distance_m, dtype=float)
     b0 = np.asarray(free_angle_rad, dtype=float)
     target = np.asarray(axial_load_N, dtype=float) / (ball_count * np.asarray(series_constant) * a**1.5)
     lo, hi = np.broadcast_arrays(b0 + 0.0 * target, np.full(np.shape(target), 0.5 * np.pi - 1e-9))
     lo, hi = lo.copy(), hi.copy()
-    for _ in range(80):
+    for _ in range(iterations):
         mid = 0.5 * (lo + hi)
         value = np.sin(mid) * np.maximum(np.cos(b0) / np.cos(mid) - 1.0, 0.0) ** 1.5
         above = value > target
@@ -731,7 +732,7 @@ def standstill_axial_displacement(op, ball_count, preload_N):
     else:
         k_i, k_o, _, _ = _hertz_pair(op, gamma, gamma)
     k = hertz.series_constant(k_i, k_o)[:, 0]
-    beta = thrust_equation_angle(a, b0, k, ball_count, preload_N)
+    beta = thrust_equation_angle(a, b0, k, ball_count, preload_N, iterations=30)
     return ar * np.tan(beta)
 
 

@@ -716,6 +716,7 @@ class Session:
         self._generation = 0
         self._runs: dict[str, Run] = {}
         self._open_warning = ""
+        self._view: superblock.ClearedView | None = None
         self._file = self._open_file()
         try:
             self._load()
@@ -727,17 +728,36 @@ class Session:
 
     # ---- opening ------------------------------------------------------------------------------
     def _open_file(self) -> h5py.File:
+        """Open for reading; a file its writer never closed is opened read-only all the same.
+
+        HDF5 refuses a normal open while the superblock says a writer has the file. A SWMR
+        writer (recording now, or killed while recording) still allows a SWMR read; a writer
+        stopped outside SWMR (between runs) allows nothing, and the file is then read through a
+        view whose superblock copy has the flags cleared -- without writing a byte.
+        """
         _check_path(self.path)
         if self.follow:
             return _open_h5(self.path, swmr=True)
         try:
             return _open_h5(self.path, swmr=False)
         except _StillOpenForWrite:
-            f = _open_retrying(self.path)
-            self._open_warning = (f"{self.path} was not closed (a recorder is writing it, or died "
-                                  "while writing it): opened read-only in SWMR mode; if no "
-                                  "recorder is running, run `rig repair` on it")
-            return f
+            pass
+        except BadFileError:
+            if not _status_flags(self.path):
+                raise
+        self._open_warning = (f"{self.path} was not closed (a recorder is writing it, or died "
+                              "while writing it): opened read-only; if no recorder is running, "
+                              "run `rig repair` on it")
+        try:
+            return _open_retrying(self.path)
+        except BadFileError:
+            self._view = superblock.cleared_view(self.path)
+            try:
+                return h5py.File(self._view, "r")
+            except (OSError, RuntimeError) as exc:
+                self._view.close()
+                raise BadFileError(f"{self.path}: damaged, and its writer never closed it: "
+                                   f"{_one_line(exc)}; run `rig repair {self.path}`") from exc
 
     def _load(self) -> None:
         f = self._file
@@ -787,6 +807,9 @@ class Session:
         if self._file is not None:
             self._file.close()
             self._file = None
+        if self._view is not None:
+            self._view.close()
+            self._view = None
 
     def __enter__(self) -> Self:
         return self
@@ -1601,6 +1624,14 @@ def _open_h5(path: Path, *, swmr: bool, mode: str = "r") -> h5py.File:
             raise BadFileError(f"{path}: truncated HDF5 file (shorter than its superblock "
                                "says); it cannot be read") from exc
         raise BadFileError(f"{path}: cannot open the HDF5 file: {_one_line(exc)}") from exc
+
+
+def _status_flags(path: Path) -> int:
+    """The superblock status flags (0 when they cannot be read: nothing to advise then)."""
+    try:
+        return superblock.read_superblock(path).status_flags
+    except (OSError, BadFileError):
+        return 0
 
 
 def _open_retrying(path: Path, tries: int = 5) -> h5py.File:

@@ -23,6 +23,7 @@ Versions 0 and 1 keep no flags that HDF5 >= 1.10 acts on, so there is nothing to
 """
 from __future__ import annotations
 
+import io
 import os
 from dataclasses import dataclass
 from pathlib import Path
@@ -130,22 +131,83 @@ def read_superblock(path: str | os.PathLike) -> Superblock:
     return Superblock(offset, version, block[FLAGS_OFFSET], body_len + 4, o, base, eof)
 
 
+def _patched(path: Path, sb: Superblock, *, flags: int | None = None,
+             eof_address: int | None = None) -> bytes:
+    """The superblock's bytes with new flags and/or end-of-file address, and their checksum."""
+    with path.open("rb") as fh:
+        fh.seek(sb.offset)
+        block = bytearray(fh.read(sb.size))
+    if flags is not None:
+        block[FLAGS_OFFSET] = flags
+    if eof_address is not None:
+        o = sb.size_of_offsets
+        block[12 + 2 * o:12 + 3 * o] = eof_address.to_bytes(o, "little")
+    block[-4:] = hashlittle(bytes(block[:-4])).to_bytes(4, "little")
+    return bytes(block)
+
+
 def _rewrite(path: Path, sb: Superblock, *, flags: int | None = None,
              eof_address: int | None = None) -> None:
     """Write new flags and/or end-of-file address into a v2/3 superblock, with its checksum."""
+    block = _patched(path, sb, flags=flags, eof_address=eof_address)
     with path.open("r+b") as fh:
-        fh.seek(sb.offset)
-        block = bytearray(fh.read(sb.size))
-        if flags is not None:
-            block[FLAGS_OFFSET] = flags
-        if eof_address is not None:
-            o = sb.size_of_offsets
-            block[12 + 2 * o:12 + 3 * o] = eof_address.to_bytes(o, "little")
-        block[-4:] = hashlittle(bytes(block[:-4])).to_bytes(4, "little")
         fh.seek(sb.offset)
         fh.write(block)
         fh.flush()
         os.fsync(fh.fileno())
+
+
+def cleared_view(path: str | os.PathLike) -> ClearedView:
+    """A read-only file object of ``path`` as :func:`clear_status_flags` and
+    :func:`fix_end_of_file` would leave it (flags 0, end of file = size), without writing a byte:
+    h5py opens it (``h5py.File(view, "r")``) where it refuses the file itself."""
+    path = Path(path)
+    sb = read_superblock(path)
+    if sb.version < 2:
+        return ClearedView(path, sb.offset, b"")
+    eof = path.stat().st_size - sb.base_address
+    return ClearedView(path, sb.offset, _patched(path, sb, flags=0, eof_address=eof))
+
+
+class ClearedView(io.RawIOBase):
+    """The bytes of a file, with the superblock replaced by a patched copy (read-only)."""
+
+    def __init__(self, path: Path, offset: int, head: bytes) -> None:
+        super().__init__()
+        self._fh = path.open("rb")
+        self._offset, self._head = offset, head
+        self._pos = 0
+
+    def readable(self) -> bool:
+        return True
+
+    def seekable(self) -> bool:
+        return True
+
+    def seek(self, pos: int, whence: int = io.SEEK_SET) -> int:
+        if whence == io.SEEK_END:
+            pos += os.fstat(self._fh.fileno()).st_size
+        elif whence == io.SEEK_CUR:
+            pos += self._pos
+        self._pos = pos
+        return pos
+
+    def tell(self) -> int:
+        return self._pos
+
+    def readinto(self, buffer) -> int:
+        self._fh.seek(self._pos)
+        n = self._fh.readinto(buffer)
+        lo, hi = max(self._pos, self._offset), min(self._pos + n, self._offset + len(self._head))
+        if lo < hi:   # overlay the patched superblock
+            view = memoryview(buffer)
+            view[lo - self._pos:hi - self._pos] = self._head[lo - self._offset:hi - self._offset]
+        self._pos += n
+        return n
+
+    def close(self) -> None:
+        self._fh.close()
+        super().close()
 
 
 def clear_status_flags(path: str | os.PathLike) -> int:

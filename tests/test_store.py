@@ -4,6 +4,7 @@ from __future__ import annotations
 import json
 import math
 import re
+import shutil
 import uuid
 
 import h5py
@@ -353,3 +354,24 @@ def test_validate_lists_every_violation_with_its_path(session_path):
     for text in expected:
         assert any(p.startswith(text) for p in problems), (text, problems)
     assert all(p.startswith("/") for p in problems)
+
+
+def test_file_left_open_outside_swmr_is_read_without_repair(session_path, tmp_path):
+    """A writer stopped between runs (open for write, not SWMR): HDF5 refuses every open; the
+    reader reads it through a cleared copy of the superblock, writing nothing."""
+    path, force, _ = session_path
+    copy = tmp_path / "left-open.h5"
+    with h5py.File(path, "r+") as f:
+        f.flush()
+        shutil.copy(path, copy)
+    raw = copy.read_bytes()
+    for swmr in (False, True):
+        with pytest.raises(OSError):
+            h5py.File(copy, "r", swmr=swmr)
+    with open_session(copy) as s:
+        np.testing.assert_array_equal(s.run("run-0001").signals["force"][:], force)
+        assert any("rig repair" in w for w in s.warnings)
+    assert copy.read_bytes() == raw
+    assert validate(copy)[0].startswith("/: superblock status flags set")
+    assert repair(copy)[0].startswith("/: cleared superblock status flags 0x01")
+    assert validate(copy) == []

@@ -22,8 +22,8 @@ import numpy as np
 import pytest
 from store_writer_proc import SIGNALS, expected
 
+from daq import superblock
 from daq.store import open_session, repair, validate
-from rigsim.errors import BadFileError
 
 WRITER = Path(__file__).with_name("store_writer_proc.py")
 N_KILL_TRIALS = 24
@@ -71,10 +71,10 @@ class _Writer:
 
 
 def _raw_commit_ends(path: Path) -> dict[str, dict[str, tuple[int, int]]]:
-    """Straight from HDF5, bypassing daq.store: per run and signal (commit end, stored length),
-    and the newest host_time_ns committed."""
+    """Straight from HDF5, bypassing daq.store's reader: per run and signal (commit end,
+    stored length). A file that HDF5 refuses (flags set) is read through the cleared view."""
     out: dict[str, dict[str, tuple[int, int]]] = {}
-    with h5py.File(path, "r", swmr=True, locking=False) as f:
+    with h5py.File(superblock.cleared_view(path), "r") as f:
         for run_id, g in f["runs"].items():
             ends: dict[str, int] = {}
             for row in g["commits"][()]:
@@ -125,14 +125,10 @@ def test_sigkill_at_a_random_moment(tmp_path, seed):
     if not path.exists():   # killed before the file was renamed into place
         assert writer.rows == 0
         return
-    try:  # the crashed file as it is: read-only, through the SWMR fallback
-        open_session(path).close()
-        readable_before_repair = True
-    except BadFileError as exc:   # only when killed between runs, outside SWMR
-        assert "rig repair" in str(exc)
-        readable_before_repair = False
-    if readable_before_repair:
-        _check_committed(path, writer.rows, kill_ns)
+    # the crashed file as it is, before any repair: read-only, every committed block
+    _check_committed(path, writer.rows, kill_ns)
+    with open_session(path) as s:
+        assert any("rig repair" in w for w in s.warnings)
     repair(path)
     _check_committed(path, writer.rows, kill_ns)
     assert validate(path) == []

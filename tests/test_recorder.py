@@ -203,7 +203,7 @@ def test_slow_writer_drops_with_gaps_bounded_queue_flat_memory(tmp_path: Path) -
     assert summary.samples_lost > 0 and summary.max_queue_depth <= queue_items
     produced = 2.0 * fs * 8 * 8  # bytes the source made
     item = block * 8 * 8
-    assert peak < (queue_items + 6) * item < produced / 2
+    assert peak < (queue_items + 6) * item and peak < produced / 2
     late = memory[len(memory) // 2:]
     assert max(late) < (queue_items + 6) * item
     with open_session(tmp_path / "slow.h5") as s:

@@ -140,6 +140,16 @@ def test_estimator_and_band_options(campaign, tmp_path, capsys):
     run = result["runs"][0]
     assert run["estimator"] == "H2" and run["band_Hz"] == [10.0, 1500.0]
     assert run["static_stiffness_N_per_m"] == pytest.approx(6.67e6, rel=0.01)
+    assert main(["analyze", str(campaign), "--zones", "0.71,1.8,4.5", "--velocity-band", "10,500",
+                 "--from-C", "40", "--to-C", "20"]) == 0
+    result = json.loads(capsys.readouterr().out)
+    acc = result["runs"][1]["signals"]["acc_front"]
+    # 0.8 m/s^2 at 1x (83.3 Hz) and 0.4 m/s^2 at 3x: v_rms = 1.095 mm/s, zone B (0.71-1.8)
+    f1 = 5000.0 / 60.0
+    v = np.hypot(0.8 / (2 * np.pi * f1), 0.4 / (2 * np.pi * 3 * f1)) / np.sqrt(2)
+    assert acc["velocity_rms_10_500Hz_m_per_s"] == pytest.approx(v, rel=0.01)
+    assert acc["velocity_zone"] == "B"
+    assert {(c["from_C"], c["to_C"]) for c in result["vibration_change"]} == {(40.0, 20.0)}
     assert main(["analyze", str(campaign), "--band", "1500"]) == 2
     assert "--band" in capsys.readouterr().err
     assert main(["analyze", str(campaign), "--estimator", "H3"]) == 2

@@ -138,3 +138,15 @@ def test_one_hit_gives_no_interval_and_says_why():
     assert any("at least 2" in w for w in result.warnings)
     with pytest.raises(AnalysisError, match="no accepted hits"):
         impact_stiffness(spectra, np.array([False, False]), decay_rate_per_s=0.0)
+
+
+def test_peak_force_over_peak_displacement_is_not_the_stiffness(sdof_result):
+    """The secant ratio of a hit depends on the tip (here 0.3 ms on an 834 Hz mode); the FRF fit
+    does not."""
+    structure, hits, result = sdof_result
+    k = structure.static_stiffness_N_per_m
+    first = np.flatnonzero(hits.accepted)[0]
+    w = np.exp(-hits.decay_rate_per_s * (np.arange(hits.block_samples) - hits.pre_trigger_samples) / FS)
+    secant = np.max(hits.force[first] / w) / np.max(np.abs(hits.response[first] / w))
+    assert abs(secant / k - 1) > 0.08          # 10 % high here; 0.6x to 2.7x by tip
+    assert abs(result.static.stiffness_N_per_m / k - 1) < 0.01

@@ -7,6 +7,7 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
+import scipy.linalg
 from sdof import LinearStructure, Pulse, impact_record, rig_like_sdof, two_dof
 
 from analysis.frf import hit_spectra
@@ -87,8 +88,13 @@ def test_two_dof_static_and_both_modes():
     for mode, (f_n, zeta) in zip(result.modal.modes, structure.modes(), strict=True):
         assert abs(mode.natural_frequency_Hz / f_n - 1) < 0.001
         assert abs(mode.damping_ratio / zeta - 1) < 0.05
-    # the first mode's modal stiffness is that mode's own: far above the static stiffness
-    assert result.first_mode.modal_stiffness_N_per_m > 1.2 * k
+    # modal stiffness at the driving point, w_r^2 / phi_r(1)^2 with mass-normalised real modes
+    # (Rayleigh damping): the modes' compliances add up to the static compliance
+    w2, phi = scipy.linalg.eigh(structure.stiffness_N_per_m, structure.mass_kg)
+    modal_k = w2 / phi[0] ** 2
+    assert np.sum(1 / modal_k) == pytest.approx(1 / k, rel=1e-12)
+    for mode, k_r in zip(result.modal.modes, modal_k, strict=True):
+        assert mode.modal_stiffness_N_per_m == pytest.approx(k_r, rel=0.01)
 
 
 def test_static_fit_is_exact_on_a_closed_form_frf_with_window_shift():

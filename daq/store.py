@@ -347,6 +347,7 @@ class SessionWriter:
             raise ConfigError(f"series {name!r}: t_s must be finite and non-decreasing "
                               f"(last stored {last}, got {t[:3]}...)")
         ds_t, ds_v = self._series[name]
+        self._enter_swmr()
         try:
             n = ds_t.shape[0]
             ds_v.resize((n + t.size,))
@@ -396,7 +397,6 @@ class SessionWriter:
             self._fail_and_raise(exc, f"writing the truth of {run_id}")
         except (TypeError, ValueError) as exc:
             raise ConfigError(f"truth of {run_id}: values must be numbers: {exc}") from exc
-        self._enter_swmr()
 
     def close(self, exit_status: str = "success", reason: str = "") -> None:
         """End an open run (with the same status), write ``exit_status``/``reason``, close."""
@@ -449,6 +449,7 @@ class SessionWriter:
             self._run._bind(f)
 
     def _enter_swmr(self) -> None:
+        """Switch SWMR on (once the objects exist): before any data is written."""
         if self._swmr and not self._in_swmr:
             try:
                 self._file.swmr_mode = True
@@ -471,6 +472,7 @@ class SessionWriter:
             raise RigError(f"{self.path}: the session writer is closed")
 
     def _append_rows(self, ds: h5py.Dataset, rows: np.ndarray, where: str) -> None:
+        self._enter_swmr()
         try:
             n = ds.shape[0]
             ds.resize((n + rows.shape[0],))
@@ -679,8 +681,8 @@ class RunWriter:
         except (OSError, RuntimeError) as exc:
             s._fail_and_raise(exc, f"ending run {self.run_id}")
         self._ended = True
-        s._run = None
-        s._enter_swmr()
+        s._run = None   # SWMR comes back with the next write: the truth or the next run
+                        # usually follow at once, and each switch costs a close and reopen
 
     def _check_writable(self) -> None:
         self._session._check_open()

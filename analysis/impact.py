@@ -32,7 +32,7 @@ class NoHitsError(AnalysisError):
     """A force record without a single hit: a fact about the run, not a failure to compute."""
 
 
-#: The rejection reasons of SCHEMA.md section 2, in the order the checks are made.
+#: The rejection reasons of SCHEMA.md section 2 (the checks run in the order of process_hits).
 REASONS = ("overload", "double_hit", "force_bandwidth", "not_decayed", "other")
 
 

@@ -46,11 +46,32 @@ def _case(kind: str, duration_s: float) -> dict:
     return {"cpu_s": cpu, "samples": n, "peak_MB": peak / 1e6, "sim_s": run.duration_s}
 
 
+def _machine() -> str:
+    """The cost of the two primitives that dominate a frame, to put the figures in context on a
+    shared machine (an idle modern core: about 5 ns per normal sample)."""
+    import numpy as np
+    from scipy import signal
+    rng = np.random.default_rng(0)
+    x = rng.standard_normal(1 << 16)
+    sos = signal.butter(1, 0.5, "highpass", fs=25600.0, output="sos")
+    t0 = time.process_time()
+    for _ in range(50):
+        rng.standard_normal(1 << 16)
+    t1 = time.process_time()
+    for _ in range(50):
+        signal.sosfilt(sos, x)
+    t2 = time.process_time()
+    n = 50 * (1 << 16)
+    return (f"machine: {1e9 * (t1 - t0) / n:.1f} ns per normal sample, "
+            f"{1e9 * (t2 - t1) / n:.1f} ns per first-order IIR sample")
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--hours", type=float, default=1.0)
     args = parser.parse_args()
     long_s = 3600.0 * args.hours
+    print(_machine())
     print(f"{'case':<10} {'simulated':>10} {'CPU s':>8} {'MS/s':>8} {'x real time':>12} "
           f"{'target':>7} {'ratio':>6} {'peak MB':>8}")
     for kind in ("vibration", "impact"):

@@ -45,7 +45,8 @@ class TriggerSettings:
     ``hysteresis_fraction * level`` to re-arm, and no new trigger is accepted for ``holdoff_s``
     (longer than any double hit, so a double hit stays inside its first hit's block).
     ``block_length_s=None`` chooses 90 % of the shortest spacing between triggers, at most
-    ``max_block_length_s``.
+    ``max_block_length_s``. ``polarity`` is the trigger slope: +1 fires on the rising edge of a
+    positive pulse, -1 on the falling edge of a negative one (a sensor wired the other way).
     """
 
     level_N: float | None = None

@@ -375,3 +375,23 @@ def test_file_left_open_outside_swmr_is_read_without_repair(session_path, tmp_pa
     assert validate(copy)[0].startswith("/: superblock status flags set")
     assert repair(copy)[0].startswith("/: cleared superblock status flags 0x01")
     assert validate(copy) == []
+
+
+def test_signals_are_lazy(session_path, monkeypatch):
+    """Opening, len(), times() and the attributes read no samples; slicing reads only the slice."""
+    path, force, _ = session_path
+    reads: list[tuple[str, object]] = []
+    original = h5py.Dataset.__getitem__
+
+    def spy(self, key, *args, **kwargs):
+        reads.append((self.name, key))
+        return original(self, key, *args, **kwargs)
+
+    monkeypatch.setattr(h5py.Dataset, "__getitem__", spy)
+    with open_session(path) as s:
+        sig = s.run("run-0001").signals["force"]
+        assert len(sig) == 5000 and sig.times(0, 10).size == 10 and sig.unit == "N"
+        assert not [r for r in reads if "/signals/" in r[0]]
+        np.testing.assert_array_equal(sig[100:200], force[100:200])
+    signal_reads = [key for name, key in reads if "/signals/" in name]
+    assert signal_reads == [slice(100, 200, 1)]

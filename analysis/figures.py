@@ -7,7 +7,7 @@ Every function takes arrays in SI units and draws them in the units a reader of 
 from __future__ import annotations
 
 import io
-from typing import Mapping, Sequence
+from collections.abc import Mapping, Sequence
 
 import numpy as np
 from matplotlib.figure import Figure
@@ -100,17 +100,19 @@ def frf_figure(frequencies_Hz: np.ndarray, receptance_m_per_N: np.ndarray, coher
 def stiffness_trend_figure(temperature_C: np.ndarray, stiffness_N_per_m: np.ndarray,
                            ci95_N_per_m: np.ndarray, curves: Mapping[str, tuple],
                            band: tuple | None, paper_line: tuple | None, title: str) -> Figure:
-    """Measured stiffness (95 % bars) with the fitted curves and the band of the preferred one.
+    """Measured stiffness (95 % bars) with the fitted curves and their 95 % bands.
 
     ``curves``: name -> (temperature_C, stiffness_N_per_m, label); ``band``: (temperature_C,
-    lower, upper, label); ``paper_line``: (temperature_C, stiffness_N_per_m, label).
+    lower, upper, label) or a list of them; ``paper_line``: (temperature_C, stiffness_N_per_m,
+    label).
     """
     figure, axes = _figure(3.8)
     ax = axes[0, 0]
     scale = 1e-6
-    if band is not None:
-        t, lower, upper, label = band
-        ax.fill_between(t, lower * scale, upper * scale, color="#fdd0a2", alpha=0.6, lw=0,
+    bands = [] if band is None else (band if isinstance(band, list) else [band])
+    for t, lower, upper, label in bands:
+        colour = "#c7e9c0" if label.startswith("linear") else "#fdae6b"
+        ax.fill_between(t, lower * scale, upper * scale, color=colour, alpha=0.6, lw=0,
                         label=label)
     for name, (t, k, label) in curves.items():
         ax.plot(t, k * scale, color=MODEL_COLOURS.get(name, "#555555"), lw=1.6, label=label,

@@ -17,9 +17,9 @@ import base64
 import datetime as _dt
 import html
 import math
+from collections.abc import Callable, Iterable, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Callable, Iterable, Sequence
 
 import numpy as np
 
@@ -212,7 +212,7 @@ def build_report(inputs: ReportInputs, *, progress: ProgressCallback | None = No
     if progress:
         progress(1.0, "report built")
     title = f"Bearing rig report: {Path(str(result.get('session', 'session'))).name}"
-    now = _dt.datetime.now(_dt.timezone.utc).strftime("%Y-%m-%dT%H:%M:%SZ")
+    now = _dt.datetime.now(_dt.UTC).strftime("%Y-%m-%dT%H:%M:%SZ")
     return Report(title, now, sections, warnings)
 
 
@@ -455,11 +455,12 @@ def _trend_figure(inputs: ReportInputs, comparison: Comparison) -> ReportFigure:
     curves = {}
     for f in comparison.fits:
         curves[f.name] = (grid, f.predict(grid), f"{f.name} (χ²/dof {fmt(f.reduced_chi2, 3)})")
-    band = None
-    if comparison.preferred is not None:
-        best = comparison.fit(comparison.preferred)
-        _, lower, upper = best.band(grid)
-        band = (grid, lower, upper, f"{best.name}: 95 % band")
+    bands = []
+    for name in dict.fromkeys(["linear", comparison.preferred]):     # the preferred on top
+        if name is not None and any(f.name == name for f in comparison.fits):
+            chosen = comparison.fit(name)
+            _, lower, upper = chosen.band(grid)
+            bands.append((grid, lower, upper, f"{name}: 95 % band"))
     paper_line = None
     slope = (paper_figures().get("stiffness_slope") if inputs.paper is None
              else inputs.paper.get("stiffness_slope"))
@@ -474,8 +475,9 @@ def _trend_figure(inputs: ReportInputs, comparison: Comparison) -> ReportFigure:
         ci = np.column_stack([k_meas - 1.96 * data.sigma_N_per_m, k_meas + 1.96 * data.sigma_N_per_m])
     return ReportFigure(
         "Static stiffness against bearing temperature: measured (95 % intervals), the fitted "
-        "explanations, the band of the preferred one, and the paper's slope for comparison",
-        figs.stiffness_trend_figure(t_meas, k_meas, ci, curves, band, paper_line,
+        "explanations, the 95 % bands of the preferred one and of the straight line, and the "
+        "paper's slope for comparison",
+        figs.stiffness_trend_figure(t_meas, k_meas, ci, curves, bands, paper_line,
                                     "Static stiffness at the nose against bearing temperature"))
 
 
@@ -1160,8 +1162,13 @@ def recommend(source: str | Path, *, target_stiffness_N_per_m: float | None = No
     (the rig description comes from ``rig`` or from the session beside the result); the vibration
     target uses the measured vibration trend. Returns the answers and the fit's warnings.
     """
-    from analysis.fit import (StiffnessData, fit_stiffness_trend, rig_model,
-                              temperature_for_stiffness, temperature_for_vibration_change)
+    from analysis.fit import (
+        StiffnessData,
+        fit_stiffness_trend,
+        rig_model,
+        temperature_for_stiffness,
+        temperature_for_vibration_change,
+    )
     from rigsim.errors import ConfigError
 
     if target_stiffness_N_per_m is None and target_vibration_percent is None:
@@ -1181,8 +1188,8 @@ def recommend(source: str | Path, *, target_stiffness_N_per_m: float | None = No
             raise AnalysisError(f"{source.name}: {data.n} impact run(s) with a stiffness; the fit "
                                 "needs at least 2")
         comparison = fit_stiffness_trend(model, data, progress=progress)
-        warnings += comparison.warnings
         chosen = comparison.fit(comparison.preferred or "linear")
+        warnings += list(data.warnings) + chosen.warnings
         low = min(model.reference_temperature_C, float(data.temperature_C.min()))
         answers.append(temperature_for_stiffness(chosen, target_stiffness_N_per_m,
                                                  range_C=(low, max_temperature_C)))

@@ -23,7 +23,7 @@ def register(app: typer.Typer) -> None:
 
         written = _write_report(source, out, pdf, rig, progress_callback)
         for path in written:
-            console.print(f"wrote {path}", markup=False, highlight=False)
+            console.print(f"wrote {path}", markup=False, highlight=False, soft_wrap=True)
 
     @app.command("recommend")
     def recommend(
@@ -58,12 +58,12 @@ def register(app: typer.Typer) -> None:
                 signal=signal, metric=metric, max_temperature_C=max_temperature,
                 progress=callback)
         for answer in answers:
-            console.print(answer.message, markup=False, highlight=False)
-            console.print(f"  basis: {answer.basis}", markup=False, highlight=False)
+            console.print(answer.message, markup=False, highlight=False, soft_wrap=True)
+            console.print(f"  basis: {answer.basis}", markup=False, highlight=False, soft_wrap=True)
             for warning in answer.warnings:
-                console.print(f"  warning: {warning}", markup=False, highlight=False)
+                console.print(f"  warning: {warning}", markup=False, highlight=False, soft_wrap=True)
         for warning in warnings:
-            console.print(f"note: {warning}", markup=False, highlight=False)
+            console.print(f"note: {warning}", markup=False, highlight=False, soft_wrap=True)
 
 
     @app.command("demo")
@@ -83,9 +83,9 @@ def register(app: typer.Typer) -> None:
         paths = _demo(outdir, plan, rig, seed, pdf, progress_callback)
         elapsed = time.perf_counter() - started
         for label, path in paths.items():
-            console.print(f"{label}: {path}", markup=False, highlight=False)
+            console.print(f"{label}: {path}", markup=False, highlight=False, soft_wrap=True)
         console.print(f"demo done in {elapsed:.0f} s; open {paths['report']} in a browser",
-                      markup=False, highlight=False)
+                      markup=False, highlight=False, soft_wrap=True)
 
 
 def _demo(outdir: Path, plan_name: str, rig: Path | None, seed: int, pdf: bool,

@@ -181,13 +181,14 @@ class StreamingSource(BaseSource):
 
     def __init__(self, *, block=BLOCK, skip=None, hits_every_s=0.3, peak_N=800.0,
                  overload_block=None, realtime=True, n_signals=2, fail_after_blocks=None,
-                 fs=FS):
+                 fs=FS, armed_by_run=False):
         self.block, self.skip = block, dict(skip or {})
         self.hits_every_s, self.peak_N = hits_every_s, peak_N
         self.overload_block = overload_block
         self.realtime = realtime
         self.fail_after_blocks = fail_after_blocks
         self.fs = fs
+        self.armed = not armed_by_run  # False: streams only once a run has begun
         self._counter = 0
         self._k = 0
         self._extra = [f"acc_{i}" for i in range(max(0, n_signals - 2))]
@@ -200,7 +201,16 @@ class StreamingSource(BaseSource):
         super().start(t0_ns)
         self._wall0 = time.monotonic()
 
+    def begin_run(self, request):
+        if not self.armed:
+            self.armed = True
+            self._wall0 = time.monotonic()
+        return False
+
     def read(self, timeout_s=0.1):
+        if not self.armed:
+            time.sleep(0.005)
+            return SourceOutput()
         if self.fail_after_blocks is not None and self._k >= self.fail_after_blocks:
             raise OSError("device unplugged")
         if self.realtime:

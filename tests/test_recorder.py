@@ -85,7 +85,7 @@ def test_plan_with_a_source_that_makes_its_runs(tmp_path: Path) -> None:
 
 def test_counter_jump_is_a_gap_filled_with_nan_and_overload_is_flagged(tmp_path: Path) -> None:
     path = tmp_path / "gap.h5"
-    source = StreamingSource(skip={3: 250}, overload_block=5)
+    source = StreamingSource(skip={3: 250}, overload_block=5, armed_by_run=True)
     summary = Recorder([source], path).record_free(1.0)
     assert summary.exit_status == "success", summary.reason
     with open_session(path) as s:
@@ -269,7 +269,8 @@ def test_free_space_guard_stops_cleanly(tmp_path: Path, monkeypatch) -> None:
 
 def test_a_source_error_fails_the_session_with_its_reason(tmp_path: Path) -> None:
     path = tmp_path / "err.h5"
-    summary = Recorder([StreamingSource(fail_after_blocks=3)], path).record_free(10.0)
+    source = StreamingSource(fail_after_blocks=3, armed_by_run=True)
+    summary = Recorder([source], path).record_free(10.0)
     assert summary.exit_status == "fail"
     assert summary.reason == "source fake-streaming: OSError: device unplugged"
     with open_session(path) as s:

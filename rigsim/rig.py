@@ -28,21 +28,29 @@ from __future__ import annotations
 import json
 import math
 from abc import ABC, abstractmethod
+from collections.abc import Iterator
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Iterator
 
 import numpy as np
 from scipy import signal as _signal
 
 from rigsim import description as _desc
 from rigsim.errors import ConfigError, RigError
-from rigsim.excitation import (HammerSpec, Hit, ModalArrays, Runout, draw_hits,
-                               half_sine_free_decay,
-                               half_sine, half_sine_modal_response, unbalance_force_N)
+from rigsim.excitation import (
+    HammerSpec,
+    Hit,
+    ModalArrays,
+    Runout,
+    draw_hits,
+    half_sine,
+    half_sine_free_decay,
+    half_sine_modal_response,
+    unbalance_force_N,
+)
 from rigsim.sensors import ADC, Channel, Sensor, anti_alias, decimation_taps
 
-__all__ = ["Rig", "RunSim", "ChannelSpec", "Block", "FRAME"]
+__all__ = ["FRAME", "Block", "ChannelSpec", "Rig", "RunSim"]
 
 FRAME = 16384                  # internal frame (samples): the unit of random streams
 OVERSAMPLE = 4                 # hammer pulses are rendered at 4 fs and anti-alias filtered
@@ -401,7 +409,7 @@ class RunSim(ABC):
         self.run_index = run_index
         self.t_start_s = rig.time_s
         self.sample_rate_Hz = rig._d.sample_rate_Hz
-        self.n_samples = int(round(duration_s * self.sample_rate_Hz))
+        self.n_samples = round(duration_s * self.sample_rate_Hz)
         self.duration_s = self.n_samples / self.sample_rate_Hz
         self.channels = rig.fast_channels
         self.temperature_C = rig.bearing_temperature_C
@@ -560,7 +568,7 @@ class _ImpactRun(RunSim):
         # no hit's response reaches beyond the next hit's interval
         self._support_samples = int(interval_s * self.sample_rate_Hz)
         self._cache: dict[int, dict[str, np.ndarray]] = {}
-        self._hit_start = np.array([int(math.floor(h.t_s * self.sample_rate_Hz)) - _GUARD
+        self._hit_start = np.array([math.floor(h.t_s * self.sample_rate_Hz) - _GUARD
                                     for h in self.hits])
 
     def _render_hit(self, i: int) -> dict[str, np.ndarray]:
@@ -570,7 +578,7 @@ class _ImpactRun(RunSim):
         hit, fs = self.hits[i], self.sample_rate_Hz
         n0 = int(self._hit_start[i])
         end_pulse = max(p.t_s + p.duration_s for p in hit.pulses)
-        n_window = int(math.ceil(end_pulse * fs)) + _GUARD - n0    # samples rendered filtered
+        n_window = math.ceil(end_pulse * fs) + _GUARD - n0    # samples rendered filtered
         half = (len(decimation_taps(OVERSAMPLE)) - 1) // 2
         # oversampled grid covering the window plus the FIR's reach on both sides
         t_fine = (n0 + np.arange(-half, n_window * OVERSAMPLE + half) / OVERSAMPLE) / fs

@@ -124,7 +124,7 @@ def _h1_static_stiffness(force, disp, fs, record_s, f_lo=20.0, f_hi=300.0):
     band = (freqs >= f_lo) & (freqs <= f_hi)
     w2 = (2 * np.pi * freqs[band]) ** 2
     dyn = np.real(1.0 / H[band])
-    slope, k = np.polyfit(w2, dyn, 1)
+    _, k = np.polyfit(w2, dyn, 1)
     return k
 
 
@@ -141,7 +141,7 @@ def test_hits_clip_at_the_range_and_double_hits_occur():
     r = Rig.from_file(None, seed=11)
     run = r.impact_run(60, 0.05)
     force = _concat(list(run.blocks(1 << 16)), "force")
-    limit = [c for c in r.fast_channels if c.name == "force"][0].range_max
+    limit = next(c for c in r.fast_channels if c.name == "force").range_max
     t = run.truth()
     if t["overrange_hits"]:
         assert np.sum(force == limit) >= 1                # a clipped sample sits at the limit

@@ -12,7 +12,7 @@ import pytest
 from rigsim.rig import Rig
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-from test_rig import _concat, _h1_static_stiffness  # noqa: E402
+from test_rig import _concat, _h1_static_stiffness
 
 FS = 25600.0
 RIGS = Path(__file__).resolve().parents[1] / "rigsim" / "rigs"
@@ -57,7 +57,7 @@ def test_default_rig_stiffness_trend_as_measured(stiffness_trend):
 
 def test_contrast_rig_stiffness_hardly_changes(stiffness_trend):
     rows = stiffness_trend["nominal-300N.toml"]
-    T, k_measured, k_true = rows.T
+    _, k_measured, k_true = rows.T
     np.testing.assert_allclose(k_measured, k_true, rtol=0.02)
     assert abs(k_measured[-1] / k_measured[0] - 1) < 0.02             # ball growth alone
 

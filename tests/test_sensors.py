@@ -6,15 +6,24 @@ import pytest
 from scipy import signal
 
 from rigsim.errors import ConfigError
-from rigsim.sensors import (ADC, Channel, Sensor, accelerometer, anti_alias, decimation_taps,
-                            highpass_sos, limits, quantise)
+from rigsim.sensors import (
+    ADC,
+    Channel,
+    Sensor,
+    accelerometer,
+    anti_alias,
+    decimation_taps,
+    highpass_sos,
+    limits,
+    quantise,
+)
 
 FS = 25600.0
 
 
 def _probe(**kw) -> Sensor:
-    base = dict(model="probe", unit="m", sensitivity_V_per_unit=7870.0, sensitivity_unit="V/m",
-                range_min=-1.0e-3, range_max=1.0e-3)
+    base = {"model": "probe", "unit": "m", "sensitivity_V_per_unit": 7870.0,
+            "sensitivity_unit": "V/m", "range_min": -1.0e-3, "range_max": 1.0e-3}
     base.update(kw)
     return Sensor(**base)
 
@@ -59,7 +68,7 @@ def test_clipped_samples_sit_at_the_range_limit():
 
 def test_ac_coupling_corner_and_dc_rejection():
     sos = highpass_sos(0.5, FS)
-    w, h = signal.sosfreqz(sos, worN=[0.05, 0.5, 5.0, 50.0], fs=FS)
+    _, h = signal.sosfreqz(sos, worN=[0.05, 0.5, 5.0, 50.0], fs=FS)
     mag = np.abs(h)
     assert mag[1] == pytest.approx(np.sqrt(0.5), rel=1e-3)       # -3 dB at the corner
     assert mag[0] == pytest.approx(0.1 / np.sqrt(1.01), rel=1e-2)  # first-order slope

@@ -1048,13 +1048,13 @@ _BLOCK_POINTS = 1024   # operating points solved together (large arrays fall out
 
 
 def _solve_block(geom, z, mode, spring_rate, options, stiffness_step, speed, dT, preload, radial,
-                 offset, dTi, dTo, ref_speed) -> dict:
+                 offset, dTi, dTo, ref_speed, ref_radial) -> dict:
     """One block of operating points (1-D arrays): reference, equilibrium, stiffness."""
     target = np.zeros_like(speed)
     ref_ok = np.ones(speed.shape, dtype=bool)
     if mode != "spring":
         op_ref = operating_points(geom, ref_speed, 0.0 * dT, 0.0 * dTi, 0.0 * dTo, **options)
-        ref = _solve_rings(op_ref, z, preload, radial, mode="spring", target_axial_m=target,
+        ref = _solve_rings(op_ref, z, preload, ref_radial, mode="spring", target_axial_m=target,
                            spring_rate=0.0)
         target, ref_ok = ref.axial_m + offset, ref.converged
     op = operating_points(geom, speed, dT, dTi, dTo, **options)
@@ -1084,6 +1084,7 @@ def _solve_block(geom, z, mode, spring_rate, options, stiffness_step, speed, dT,
 def solve(geom: BearingGeometry, *, speed_rpm, delta_T_C=0.0, preload_N=300.0, mode: str = "spring",
           radial_load_N=0.0, axial_offset_m=0.0, spring_rate_N_per_m=None,
           inner_ring_delta_T_C=0.0, outer_ring_delta_T_C=0.0, reference_speed_rpm=None,
+          reference_radial_load_N=None,
           control: str = "outer",
           hertz_method: str = "exact", curvature_angle: str = "contact",
           stiffness_step: float = 1e-3, strict: bool = False,
@@ -1107,6 +1108,9 @@ def solve(geom: BearingGeometry, *, speed_rpm, delta_T_C=0.0, preload_N=300.0, m
         same speed as the operating point; 0 = the rings stay where they were set at standstill
         (assembly). It matters for a light preload: at speed and zero axial force the balls roll
         to the bottom of the outer groove and the inner ring can come tens of um closer.
+    reference_radial_load_N : radial load of the reference state; None (default) = the same as
+        the operating point's; 0 = the rings set without a radial load (assembly). It matters for
+        a light preload: under a radial load and no axial force the ring centres axially.
     control : ``outer`` (outer-raceway control, default) or ``inner``.
     hertz_method : ``exact`` elliptic integrals or ``hamrock-brewe``.
     curvature_angle : ``contact`` (race curvature in the rolling direction at the actual contact
@@ -1119,9 +1123,11 @@ def solve(geom: BearingGeometry, *, speed_rpm, delta_T_C=0.0, preload_N=300.0, m
     if mode not in PRELOAD_MODES:
         raise ConfigError(f"unknown preload mode {mode!r}; use one of {', '.join(PRELOAD_MODES)}")
     names = ("speed_rpm", "delta_T_C", "preload_N", "radial_load_N", "axial_offset_m",
-             "inner_ring_delta_T_C", "outer_ring_delta_T_C", "reference_speed_rpm")
+             "inner_ring_delta_T_C", "outer_ring_delta_T_C", "reference_speed_rpm",
+             "reference_radial_load_N")
     raw = (speed_rpm, delta_T_C, preload_N, radial_load_N, axial_offset_m, inner_ring_delta_T_C,
-           outer_ring_delta_T_C, speed_rpm if reference_speed_rpm is None else reference_speed_rpm)
+           outer_ring_delta_T_C, speed_rpm if reference_speed_rpm is None else reference_speed_rpm,
+           radial_load_N if reference_radial_load_N is None else reference_radial_load_N)
     arrays = []
     for name, value in zip(names, raw):
         try:
@@ -1132,7 +1138,8 @@ def solve(geom: BearingGeometry, *, speed_rpm, delta_T_C=0.0, preload_N=300.0, m
             raise ConfigError(f"{name} = {value!r} must be finite")
         arrays.append(arr)
     for name, arr in zip(names, arrays):
-        if name in ("speed_rpm", "preload_N", "radial_load_N", "reference_speed_rpm") and np.any(arr < 0.0):
+        if name not in ("delta_T_C", "axial_offset_m", "inner_ring_delta_T_C",
+                        "outer_ring_delta_T_C") and np.any(arr < 0.0):
             raise ConfigError(f"{name} = {arr[arr < 0.0].flat[0]:g} must be >= 0")
     spring_rate = 0.0
     if mode == "elastic":
@@ -1148,7 +1155,7 @@ def solve(geom: BearingGeometry, *, speed_rpm, delta_T_C=0.0, preload_N=300.0, m
         raise ConfigError("the operating-point arrays do not broadcast: "
                           + ", ".join(f"{n} {a.shape}" for n, a in zip(names, arrays)))
     shape = arrays[0].shape
-    speed, dT, preload, radial, offset, dTi, dTo, ref_speed = (a.ravel() for a in arrays)
+    speed, dT, preload, radial, offset, dTi, dTo, ref_speed, ref_radial = (a.ravel() for a in arrays)
     report = callback or (lambda fraction, message: None)
     options = {"control": control, "hertz_method": hertz_method, "curvature_angle": curvature_angle}
     z = geom.ball_count
@@ -1159,7 +1166,7 @@ def solve(geom: BearingGeometry, *, speed_rpm, delta_T_C=0.0, preload_N=300.0, m
         part = slice(first, min(first + _BLOCK_POINTS, n))
         blocks.append(_solve_block(geom, z, mode, spring_rate, options, stiffness_step,
                                    speed[part], dT[part], preload[part], radial[part], offset[part],
-                                   dTi[part], dTo[part], ref_speed[part]))
+                                   dTi[part], dTo[part], ref_speed[part], ref_radial[part]))
         report(part.stop / n, f"{part.stop} of {n} operating points")
     joined = {key: np.concatenate([b[key] for b in blocks]) for key in blocks[0]}
     converged = joined["converged"]

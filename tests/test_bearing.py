@@ -329,6 +329,20 @@ def test_rings_set_at_standstill_wedge_the_balls_at_speed():
     assert spring.axial_displacement_m == pytest.approx(rigid.axial_displacement_m[1:], abs=1e-12)
 
 
+def test_rigid_reference_without_radial_load():
+    """Rings set at assembly (standstill, no radial load) keep their axial place under a radial
+    load; the default reference (same radial load) instead centres a zero-preload ring."""
+    loads = np.array([0.0, 50.0, 200.0])
+    held = solve(B7007C, speed_rpm=0.0, preload_N=100.0, radial_load_N=loads, mode="rigid",
+                 reference_speed_rpm=0.0, reference_radial_load_N=0.0)
+    assert np.all(held.axial_displacement_m == pytest.approx(held.axial_displacement_m[0], rel=1e-12))
+    assert held.preload_N[0] == pytest.approx(100.0) and np.all(np.diff(held.preload_N) > 0.0)
+    spring = solve(B7007C, speed_rpm=0.0, preload_N=100.0)
+    assert held.radial_stiffness_N_per_m[0] == pytest.approx(float(spring.radial_stiffness_N_per_m))
+    same = solve(B7007C, speed_rpm=0.0, preload_N=0.0, radial_load_N=2.0, mode="rigid")
+    assert same.radial_displacement_m > 0.4 * B7007C.diametral_clearance_m  # ring centred axially
+
+
 # -- the solver ------------------------------------------------------------------------------
 
 def test_points_solved_together_equal_points_solved_alone():

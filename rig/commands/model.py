@@ -37,7 +37,8 @@ def register(app: typer.Typer) -> None:
             0.0, "--axial-offset", help="Axial approach imposed from outside (thermal interference), m."),
         reference_speed: float = typer.Option(
             None, "--reference-speed",
-            help="Speed of the reference state in rigid/elastic mode, rpm (default: each speed; 0: set at standstill)."),
+            help="Rigid/elastic reference: rings set at this speed without radial load, rpm "
+            "(default: each speed and the same radial load; 0: set at standstill)."),
         speed: str = typer.Option("5000,10000", "--speed", help="Shaft speeds, rpm, comma-separated."),
         delta_t: str = typer.Option("0,10,20,30,40", "--delta-t", help="Ball temperature rises, K, comma-separated."),
         ball_expansion: float = typer.Option(None, "--ball-expansion", help="Ball expansion coefficient, 1/K."),
@@ -68,7 +69,8 @@ def register(app: typer.Typer) -> None:
             warnings.simplefilter("always", ConvergenceWarning)
             state = solve(geom, speed_rpm=speeds[:, None], delta_T_C=rises[None, :], preload_N=preload,
                           mode=mode, spring_rate_N_per_m=spring_rate, radial_load_N=radial_load,
-                          axial_offset_m=axial_offset, reference_speed_rpm=reference_speed)
+                          axial_offset_m=axial_offset, reference_speed_rpm=reference_speed,
+                          reference_radial_load_N=None if reference_speed is None else 0.0)
         for warning in caught:
             err_console.print(f"warning: {warning.message}")
 

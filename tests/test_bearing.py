@@ -102,6 +102,26 @@ def test_thrust_equation_at_standstill(load):
                                                       rel=1e-6)
 
 
+@pytest.mark.parametrize("load", [100.0, 300.0, 1000.0])
+def test_standstill_stiffness_matrix_closed_form(load):
+    """Every ball alike at angle b, approach d along the line of centres of length A + d:
+    k_aa = Z (k_n sin^2 b + Q/(A + d) cos^2 b), k_rr = Z/2 (k_n cos^2 b + Q/(A + d) sin^2 b),
+    k_n = 1.5 K d^0.5 (the normal stiffness and the turning of the line of centres)."""
+    g = B7007C
+    z, a, b0 = g.ball_count, g.curvature_centre_distance_m, g.free_contact_angle_rad
+    k = _series_constant_at_free_angle(g)
+    beta = brentq(lambda b: z * k * a**1.5 * math.sin(b) * (math.cos(b0) / math.cos(b) - 1.0) ** 1.5
+                  - load, b0 + 1e-12, 1.2, xtol=1e-15)
+    d = a * (math.cos(b0) / math.cos(beta) - 1.0)
+    q, k_n, k_t = k * d**1.5, 1.5 * k * d**0.5, k * d**1.5 / (a + d)
+    s = solve(g, speed_rpm=0.0, preload_N=load, curvature_angle="free")
+    assert s.contact_load_inner_N == pytest.approx(q, rel=1e-9)
+    assert s.axial_stiffness_N_per_m == pytest.approx(
+        z * (k_n * math.sin(beta) ** 2 + k_t * math.cos(beta) ** 2), rel=1e-6)
+    assert s.radial_stiffness_N_per_m == pytest.approx(
+        0.5 * z * (k_n * math.cos(beta) ** 2 + k_t * math.sin(beta) ** 2), rel=1e-6)
+
+
 @pytest.mark.parametrize("clearance, load, axis, published_um", [
     (None, "radial", "radial", 15.1101),
     (None, "axial", "axial", 133.538),

@@ -26,7 +26,7 @@ def register(app: typer.Typer) -> None:
     @app.command("model")
     def model(
         bearing: str = typer.Option(None, "--bearing", help="Preset: B7007C (default) or B7007C-table1."),
-        geometry: Path = typer.Option(None, "--geometry", help="Bearing geometry TOML file ([bearing] table)."),
+        geometry: Path = typer.Option(None, "--geometry", help="Bearing geometry TOML file (keys as in rigsim/bearings/B7007C.toml)."),
         allow_impossible_geometry: bool = typer.Option(
             False, "--allow-impossible-geometry", help="Accept balls that do not fit on the pitch circle."),
         preload: float = typer.Option(300.0, "--preload", help="Axial preload, N (reference in rigid/elastic)."),

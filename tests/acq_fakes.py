@@ -181,7 +181,7 @@ class StreamingSource(BaseSource):
 
     def __init__(self, *, block=BLOCK, skip=None, hits_every_s=0.3, peak_N=800.0,
                  overload_block=None, realtime=True, n_signals=2, fail_after_blocks=None,
-                 fs=FS, armed_by_run=False):
+                 fs=FS, armed_by_run=False, with_series=True):
         self.block, self.skip = block, dict(skip or {})
         self.hits_every_s, self.peak_N = hits_every_s, peak_N
         self.overload_block = overload_block
@@ -189,13 +189,15 @@ class StreamingSource(BaseSource):
         self.fail_after_blocks = fail_after_blocks
         self.fs = fs
         self.armed = not armed_by_run  # False: streams only once a run has begun
+        self.with_series = with_series
         self._counter = 0
         self._k = 0
         self._extra = [f"acc_{i}" for i in range(max(0, n_signals - 2))]
 
     def channels(self):
-        return channels(fs=self.fs) + [ChannelInfo(n, "acceleration", "m/s^2", SIGNAL, self.fs,
-                                         range_min=-1e9, range_max=1e9) for n in self._extra]
+        fast = [c for c in channels(fs=self.fs) if self.with_series or c.kind == SIGNAL]
+        return fast + [ChannelInfo(n, "acceleration", "m/s^2", SIGNAL, self.fs,
+                                   range_min=-1e9, range_max=1e9) for n in self._extra]
 
     def start(self, t0_ns):
         super().start(t0_ns)
@@ -237,10 +239,47 @@ class StreamingSource(BaseSource):
         for name in self._extra:
             out.blocks.append(SourceBlock(name, first, disp.astype(np.float32), host,
                                           t_first_s=t_first))
-        if self._k % 10 == 0:
+        if self._k % 10 == 0 and self.with_series:
             t = np.array([t_first])
             out.series += [SeriesChunk("temp_front", t, np.array([20.0])),
                            SeriesChunk("temp_rear", t, np.array([20.2]))]
         self._counter += n
         self._k += 1
         return out
+
+
+class SlowSource(BaseSource):
+    """Like a CAN rig: thermocouples at 20 Hz in real time, and it accepts heater setpoints
+    (the bearing follows with a 0.2 s time constant); it has no fast channel."""
+
+    name = "fake-slow"
+    paced = True
+
+    def __init__(self):
+        self.setpoint_C = 20.0
+        self.temperature_C = 20.0
+        self.setpoints: list[float] = []
+        self._last = None
+
+    def channels(self):
+        return [c for c in channels() if c.kind == SERIES]
+
+    def start(self, t0_ns):
+        super().start(t0_ns)
+        self._last = time.monotonic()
+
+    def send_setpoint(self, *, temperature_C=None, speed_rpm=None):
+        if temperature_C is None:
+            return False  # no drive on this bus
+        self.setpoint_C = temperature_C
+        self.setpoints.append(temperature_C)
+        return True
+
+    def read(self, timeout_s=0.1):
+        time.sleep(0.05)
+        now = time.monotonic()
+        dt, self._last = now - self._last, now
+        self.temperature_C += (self.setpoint_C - self.temperature_C) * (1 - math.exp(-dt / 0.2))
+        t = np.array([self.now_s()])
+        return SourceOutput(series=[SeriesChunk("temp_front", t, np.array([self.temperature_C])),
+                                    SeriesChunk("temp_rear", t, np.array([self.temperature_C]))])

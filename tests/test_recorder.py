@@ -9,7 +9,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from acq_fakes import FS, PULSE_S, ProducingSource, StreamingSource, hammer_block
+from acq_fakes import FS, PULSE_S, ProducingSource, SlowSource, StreamingSource, hammer_block
 
 from daq.monitor import HitDetector, SoakTracker
 from daq.plan import Soak, parse_plan
@@ -288,3 +288,36 @@ def test_existing_output_is_refused_unless_overwrite(tmp_path: Path) -> None:
     assert summary.exit_status == "success"
     with open_session(path) as s:
         assert len(s.runs[0].signals["disp_x"]) == 0.1 * FS
+
+
+def test_two_sources_fast_daq_and_a_slow_bus_that_takes_setpoints(tmp_path: Path) -> None:
+    """Real hardware: a DAQ card for the fast channels, a CAN rig for temperatures and the
+    heater setpoint; the operator is asked only for what neither accepts (the spindle)."""
+    plan = _plan("""
+[defaults.soak]
+duration_s = 0.2
+settle_band_C = 0.5
+settle_time_s = 0.2
+timeout_s = 30.0
+[[defaults.runs]]
+kind = "impact"
+n_hits = 2
+record_length_s = 0.2
+trigger_level_N = 50.0
+[[steps]]
+setpoint_C = 30.0
+""")
+    asked = []
+    slow = SlowSource()
+    fast = StreamingSource(hits_every_s=0.25, with_series=False, armed_by_run=True)
+    summary = Recorder([fast, slow], tmp_path / "two.h5",
+                       prompt=lambda m, w: asked.append(m)).record_plan(plan)
+    assert summary.exit_status == "success", summary.reason
+    assert slow.setpoints == [30.0]
+    assert asked == ["stop the spindle and press Enter", "strike the hammer: 2 hits"]
+    with open_session(tmp_path / "two.h5") as s:
+        soak, impact = s.runs
+        t, v = s.series_arrays("temp_front")
+        assert abs(v[t <= soak.t_end_s][-1] - 30.0) <= 0.5  # soaked on the bus's readings
+        assert set(impact.signals) == {"hammer", "disp_x"} and len(impact.signals["hammer"]) > 0
+        assert s.attrs["rig"]["sources"][1]["source"] == "fake-slow"

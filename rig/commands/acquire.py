@@ -24,7 +24,10 @@ def register(app: typer.Typer) -> None:
                                               "freely for S seconds as one soak run, no plan."),
         rig_path: Path | None = typer.Option(None, "--rig", help="Rig description (TOML); "
                                              "default: the shipped default rig."),
-        source: str = typer.Option("sim", "--source", help="sim, can, nidaqmx or replay."),
+        source: list[str] = typer.Option(["sim"], "--source", help="sim, can, nidaqmx or "
+                                         "replay; repeat it to record from several at once "
+                                         "(e.g. nidaqmx for the fast channels, can for the "
+                                         "slow ones and the setpoints)."),
         seed: int = typer.Option(0, "--seed", help="Seed of the software rig (--source sim)."),
         realtime: bool = typer.Option(False, "--realtime", help="Pace the simulator or the "
                                       "replay to the wall clock (default: as fast as possible)."),
@@ -55,8 +58,10 @@ def register(app: typer.Typer) -> None:
         from daq.sources import open_source
         from rigsim.errors import ConfigError
 
-        if source not in SOURCES:
-            raise ConfigError(f"--source {source!r}: choose one of {', '.join(SOURCES)}")
+        names = list(dict.fromkeys(source))  # in order, once each
+        for name in names:
+            if name not in SOURCES:
+                raise ConfigError(f"--source {name!r}: choose one of {', '.join(SOURCES)}")
         if plan is not None and duration is not None:
             raise ConfigError("give --plan or --duration, not both")
         if duration is not None and not (math.isfinite(duration) and duration > 0):
@@ -65,22 +70,23 @@ def register(app: typer.Typer) -> None:
             raise ConfigError(f"{out}: exists already; refusing to overwrite it "
                               "(give --overwrite)")
         the_plan = load_plan(plan) if plan is not None else None
-        config = _source_config(source, rig_path=rig_path, seed=seed, realtime=realtime,
-                                interface=interface, channel=channel, bitrate=bitrate,
-                                bus_option=bus_option, can_config=can_config,
-                                ni_config=ni_config, replay_file=replay_file)
-        the_source = open_source(source, **config)
+        configs = _source_configs(names, rig_path=rig_path, seed=seed, realtime=realtime,
+                                  interface=interface, channel=channel, bitrate=bitrate,
+                                  bus_option=bus_option, can_config=can_config,
+                                  ni_config=ni_config, replay_file=replay_file)
+        sources = [open_source(name, **configs[name]) for name in names]
         if the_plan is None and duration is None:
-            if source == "sim":
+            if "sim" in names:
                 the_plan = load_plan("paper")
-            elif source == "replay":
-                the_plan = the_source.recorded_plan()
+            elif names == ["replay"]:
+                the_plan = sources[0].recorded_plan()
                 if the_plan is None:
-                    duration = the_source.recorded_duration_s()
+                    duration = sources[0].recorded_duration_s()
             else:
-                raise ConfigError(f"--source {source} needs --plan PLAN.toml or --duration S")
+                raise ConfigError(f"--source {' --source '.join(names)} needs --plan PLAN.toml "
+                                  "or --duration S")
         display = _Display(quiet)
-        recorder = Recorder([the_source], out, overwrite=overwrite,
+        recorder = Recorder(sources, out, overwrite=overwrite,
                             min_free_bytes=min_free_mb * 1e6, live=display.live,
                             prompt=display.prompt, progress=display.progress)
         recorder.check_ready()  # before the display: a refusal is one line
@@ -110,42 +116,48 @@ def register(app: typer.Typer) -> None:
         return 0
 
 
-def _source_config(source: str, *, rig_path, seed, realtime, interface, channel, bitrate,
-                   bus_option, can_config, ni_config, replay_file) -> dict:
-    """The keyword configuration of the chosen source; options of other sources are refused."""
+_OWN_OPTIONS = {"sim": ("--rig",), "can": ("--interface", "--channel", "--bitrate", "--bus-option",
+                                           "--can-config", "--rig"),
+                "nidaqmx": ("--ni-config",), "replay": ("--file",)}
+
+
+def _source_configs(names: list[str], *, rig_path, seed, realtime, interface, channel, bitrate,
+                    bus_option, can_config, ni_config, replay_file) -> dict[str, dict]:
+    """The keyword configuration of each chosen source; an option none of them takes is refused."""
     from rigsim.errors import ConfigError
 
     given = {"--interface": interface, "--channel": channel, "--bitrate": bitrate,
              "--bus-option": bus_option or None, "--can-config": can_config,
-             "--ni-config": ni_config, "--file": replay_file}
-    own = {"sim": (), "can": ("--interface", "--channel", "--bitrate", "--bus-option",
-                              "--can-config"),
-           "nidaqmx": ("--ni-config",), "replay": ("--file",)}[source]
-    stray = [key for key, value in given.items() if value is not None and key not in own]
+             "--ni-config": ni_config, "--file": replay_file, "--rig": rig_path}
+    taken = {option for name in names for option in _OWN_OPTIONS[name]}
+    stray = [key for key, value in given.items() if value is not None and key not in taken]
     if stray:
-        raise ConfigError(f"{', '.join(stray)} does not apply to --source {source}")
+        raise ConfigError(f"{', '.join(stray)} does not apply to --source "
+                          f"{' --source '.join(names)}")
     rig = None if rig_path is None else str(rig_path)
-    if source == "sim":
-        return {"rig_path": rig, "seed": seed, "realtime": realtime}
-    if source == "can":
-        options = {}
-        for item in bus_option or ():
-            key, sep, value = item.partition("=")
-            if not sep or not key.strip():
-                raise ConfigError(f"--bus-option {item!r}: expected KEY=VALUE")
-            options[key.strip()] = value.strip()
-        return {"interface": interface, "channel": channel, "bitrate": bitrate,
-                "config_file": None if can_config is None else str(can_config),
-                "bus_options": options, "rig_path": rig}
-    if rig_path is not None:
-        raise ConfigError(f"--rig does not apply to --source {source}")
-    if source == "nidaqmx":
-        if ni_config is None:
-            raise ConfigError("--source nidaqmx needs --ni-config DAQ.toml")
-        return {"config_path": str(ni_config)}
-    if replay_file is None:
-        raise ConfigError("--source replay needs --file SESSION.h5")
-    return {"path": str(replay_file), "realtime": realtime}
+    configs = {}
+    for name in names:
+        if name == "sim":
+            configs[name] = {"rig_path": rig, "seed": seed, "realtime": realtime}
+        elif name == "can":
+            options = {}
+            for item in bus_option or ():
+                key, sep, value = item.partition("=")
+                if not sep or not key.strip():
+                    raise ConfigError(f"--bus-option {item!r}: expected KEY=VALUE")
+                options[key.strip()] = value.strip()
+            configs[name] = {"interface": interface, "channel": channel, "bitrate": bitrate,
+                             "config_file": None if can_config is None else str(can_config),
+                             "bus_options": options, "rig_path": rig}
+        elif name == "nidaqmx":
+            if ni_config is None:
+                raise ConfigError("--source nidaqmx needs --ni-config DAQ.toml")
+            configs[name] = {"config_path": str(ni_config)}
+        else:
+            if replay_file is None:
+                raise ConfigError("--source replay needs --file SESSION.h5")
+            configs[name] = {"path": str(replay_file), "realtime": realtime}
+    return configs
 
 
 class _Display:

@@ -310,9 +310,10 @@ class Rig:
     def _speed_at(self, t_s: np.ndarray) -> np.ndarray:
         ramp = self._d.speed_ramp_rpm_per_s
         a, b = self._speed_from_rpm, self._speed_to_rpm
-        elapsed = np.clip(np.asarray(t_s) - self._speed_change_s, 0.0, None)
-        step = np.minimum(elapsed * ramp, abs(b - a))
-        return a + np.sign(b - a) * step
+        elapsed = np.clip(np.asarray(t_s, dtype=float) - self._speed_change_s, 0.0, None)
+        step = elapsed * ramp
+        # exactly the commanded speed once the ramp is over (callers compare with ==)
+        return np.where(step >= abs(b - a), b, a + np.sign(b - a) * step)
 
     def advance(self, duration_s: float, callback=None) -> dict[str, tuple[np.ndarray, np.ndarray]]:
         """Run the thermal network and the controller for ``duration_s`` of simulated time and

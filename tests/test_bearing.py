@@ -49,6 +49,21 @@ def test_circular_contact_is_hertz_sphere_on_sphere():
     assert k[0] == pytest.approx(4.0 / 3.0 * e_star * math.sqrt(2.5e-3), rel=1e-12)
 
 
+def test_contact_ellipse_semi_axes():
+    # circular: Johnson a = (3 P R / (4 E*))^(1/3); elliptic: a / b = k, the major axis across
+    e, nu, load = 210e9, 0.3, 100.0
+    e_star = e / (2.0 * (1.0 - nu**2))
+    circ = hertz.hertz_constants(hertz.ContactCurvature(np.array([400.0]), np.array([400.0])),
+                                 hertz.effective_modulus(e, nu))
+    a, b = circ.semi_axes_m(load)
+    assert a[0] == pytest.approx((3 * load * 2.5e-3 / (4 * e_star)) ** (1 / 3), rel=1e-12)
+    assert b[0] == pytest.approx(a[0], rel=1e-12)
+    ell = hertz.hertz_constants(hertz.ContactCurvature(np.array([353.4]), np.array([37.79])),
+                                hertz.effective_modulus(e, nu))
+    a, b = ell.semi_axes_m(load)
+    assert a[0] / b[0] == pytest.approx(ell.ellipticity[0], rel=1e-12) and a[0] > b[0]
+
+
 @pytest.mark.parametrize("ratio", [1.001, 1.5, 3.0, 9.35, 35.0, 300.0, 5000.0])
 def test_ellipticity_solves_harris_curvature_difference(ratio):
     m = hertz.solve_ellipticity_parameter(np.array([ratio]))[0]

@@ -296,3 +296,23 @@ def test_nidaqmx_bad_configuration(tmp_path: Path, change, expected) -> None:
         open_source("nidaqmx", config_path=str(tmp_path / "ni.toml"))
     assert expected in str(info.value)
 
+
+
+def test_realtime_sim_and_replay_keep_pace_with_the_wall_clock(tmp_path: Path) -> None:
+    import time
+
+    sim = open_source("sim", seed=1, realtime=True)
+    assert sim.paced and not open_source("sim", seed=1).paced
+    started = time.monotonic()
+    summary = Recorder([sim], tmp_path / "rt.h5").record_free(0.6)
+    assert summary.exit_status == "success", summary.reason
+    assert time.monotonic() - started >= 0.6 - 0.1  # the first block sets the reference
+    replay = ReplaySource(tmp_path / "rt.h5", realtime=True)
+    assert replay.paced
+    started = time.monotonic()
+    summary = Recorder([replay], tmp_path / "rt2.h5").record_free(replay.recorded_duration_s())
+    assert summary.exit_status == "success", summary.reason
+    assert time.monotonic() - started >= 0.6 - 0.1
+    with open_session(tmp_path / "rt.h5") as a, open_session(tmp_path / "rt2.h5") as b:
+        for name, sig in a.runs[0].signals.items():
+            np.testing.assert_array_equal(sig[:], b.runs[0].signals[name][:])

@@ -39,8 +39,8 @@ Press et al., "Numerical Recipes", 3rd ed., section 15.5-15.6.
 from __future__ import annotations
 
 import math
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
-from typing import Callable, Sequence
 
 import numpy as np
 
@@ -82,7 +82,7 @@ class StiffnessData:
 
     @classmethod
     def from_result(cls, result: dict, *,
-                    systematic_fraction: float = SYSTEMATIC_FRACTION) -> "StiffnessData":
+                    systematic_fraction: float = SYSTEMATIC_FRACTION) -> StiffnessData:
         """The impact runs of a SCHEMA.md section 2 result that have a stiffness and temperature.
 
         Runs whose stiffness or temperature is null are left out with a warning; a run without an
@@ -331,7 +331,7 @@ def _least_squares(explanation: Explanation, data: StiffnessData, free: Sequence
     inset = 1e-6 * np.maximum(1.0, np.abs(x0))   # least_squares wants a start strictly inside
     x0 = np.where(x0 <= lower, lower + inset, np.where(x0 >= upper, upper - inset, x0))
     outcome = least_squares(residual, x0, bounds=(lower, upper), x_scale=1.0,
-                            diff_step=1e-4, xtol=1e-10, ftol=1e-10, gtol=1e-10, max_nfev=200)
+                            diff_step=1e-4, xtol=1e-8, ftol=1e-8, gtol=1e-8, max_nfev=100)
     jac = outcome.jac
     singular = np.linalg.svd(jac, compute_uv=False)
     dof = data.n - len(free)
@@ -782,7 +782,7 @@ class RigModel:
     point_masses: tuple = ()
     name: str = "rig"
 
-    def with_values(self, **values) -> "RigModel":
+    def with_values(self, **values) -> RigModel:
         from dataclasses import replace
 
         return replace(self, **values)

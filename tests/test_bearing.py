@@ -139,12 +139,13 @@ def test_standstill_stiffness_matrix_closed_form(load):
 
 @pytest.mark.parametrize("clearance, load, axis, published_um", [
     (None, "radial", "radial", 15.1101),
-    (None, "axial", "axial", 133.538),
+    (None, "axial", "axial", 133.5381),
     (0.010e-3, "radial", "radial", 21.223),
-    (0.010e-3, "axial", "axial", 149.172),
+    (0.010e-3, "axial", "axial", 149.1717),
 ])
 def test_iso16281_static_cases(clearance, load, axis, published_um):
-    """Published (MASTA) displacements of the ISO/TS 16281-type deep-groove case, to 0.1 %.
+    """Published (MASTA) displacements of the ISO/TS 16281-type deep-groove case (examples 1-4 of
+    the open-source ISO16281 reproduction; its examples 5-7 let the ring tilt: not modelled).
 
     The published values use the race curvature at the free contact angle; the model's default
     (the curvature at the actual contact angle) agrees to 0.01 % as well (second assertion).

@@ -316,3 +316,26 @@ def test_realtime_sim_and_replay_keep_pace_with_the_wall_clock(tmp_path: Path) -
     with open_session(tmp_path / "rt.h5") as a, open_session(tmp_path / "rt2.h5") as b:
         for name, sig in a.runs[0].signals.items():
             np.testing.assert_array_equal(sig[:], b.runs[0].signals[name][:])
+
+
+def test_hit_verdicts_agree_with_the_simulators_truth() -> None:
+    """The recorder's trigger on the simulated hammer finds the hits the rig made, and calls
+    the double hits and the overloaded ones the rig says it made (its truth lists)."""
+    from daq.monitor import HitDetector
+    from rigsim.rig import Rig
+
+    rig = Rig.from_file(None, seed=0)
+    rig.advance(100.0)
+    force = next(c for c in rig.fast_channels if c.role == "hammer_force")
+    run = rig.impact_run(10, 1.0, hit_interval_s=3.0)
+    detector = HitDetector(20.0, force.sample_rate_Hz, record_length_s=1.0,
+                           range_max_N=force.range_max)
+    for block in run.blocks(2560):
+        detector.feed(block.data[force.name], block.t_first_s)
+    detector.flush()
+    truth = run.truth()
+    verdicts = [h.verdict for h in detector.hits]
+    assert len(verdicts) == truth["n_hits"] == 10
+    assert [i for i, v in enumerate(verdicts) if v == "double hit"] == list(truth["double_hits"])
+    assert [i for i, v in enumerate(verdicts) if v == "overload"] == list(truth["overrange_hits"])
+    assert truth["double_hits"] and truth["overrange_hits"]  # this seed has both

@@ -1084,8 +1084,7 @@ def _solve_block(geom, z, mode, spring_rate, options, stiffness_step, speed, dT,
 def solve(geom: BearingGeometry, *, speed_rpm, delta_T_C=0.0, preload_N=300.0, mode: str = "spring",
           radial_load_N=0.0, axial_offset_m=0.0, spring_rate_N_per_m=None,
           inner_ring_delta_T_C=0.0, outer_ring_delta_T_C=0.0, reference_speed_rpm=None,
-          reference_radial_load_N=None,
-          control: str = "outer",
+          reference_radial_load_N=None, control: str = "outer",
           hertz_method: str = "exact", curvature_angle: str = "contact",
           stiffness_step: float = 1e-3, strict: bool = False,
           callback: Callable[[float, str], None] | None = None) -> BearingState:
@@ -1107,7 +1106,7 @@ def solve(geom: BearingGeometry, *, speed_rpm, delta_T_C=0.0, preload_N=300.0, m
     reference_speed_rpm : speed of the reference state in rigid/elastic mode; None (default) = the
         same speed as the operating point; 0 = the rings stay where they were set at standstill
         (assembly). It matters for a light preload: at speed and zero axial force the balls roll
-        to the bottom of the outer groove and the inner ring can come tens of um closer.
+        to the bottom of the outer groove and a sliding inner ring retreats by tens of um.
     reference_radial_load_N : radial load of the reference state; None (default) = the same as
         the operating point's; 0 = the rings set without a radial load (assembly). It matters for
         a light preload: under a radial load and no axial force the ring centres axially.

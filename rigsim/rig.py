@@ -52,7 +52,7 @@ from rigsim.sensors import ADC, Channel, Sensor, anti_alias, decimation_taps
 
 __all__ = ["FRAME", "Block", "ChannelSpec", "Rig", "RunSim"]
 
-FRAME = 16384                  # internal frame (samples): the unit of random streams
+FRAME = 65536                  # internal frame (samples): the unit of random streams
 OVERSAMPLE = 4                 # hammer pulses are rendered at 4 fs and anti-alias filtered
 _SLOW_FRAME = 4096
 _STREAM_SENSOR, _STREAM_BACKGROUND = 0, 1
@@ -669,6 +669,9 @@ class _VibrationRun(RunSim):
         d, ph = rig._d, rig._physics
         run = d.running
         self.speed_rpm = rig._speed_to_rpm
+        # harmonics above the alias-free band would fold: the DAQ filter removes them
+        harmonics = max(1, min(run.harmonics, int(0.45 * self.sample_rate_Hz
+                                                   / (self.speed_rpm / 60.0))))
         self.condition = ph.condition(self.temperature_C, self.speed_rpm)
         mass = ph.shaft.mass_kg
         self.unbalance_N = unbalance_force_N(mass, run.balance_grade_mm_per_s, self.speed_rpm)
@@ -687,7 +690,7 @@ class _VibrationRun(RunSim):
         self.periodic = solve_periodic(
             self.rotor, [law, law], zs, [k_lin, k_lin], kh, speed_rpm=self.speed_rpm,
             unbalance_N=self.unbalance_N, unbalance_z_m=run.unbalance_z_m, weight_N=weight,
-            weight_z_m=ph.weight_z_m, nose_z_m=d.probe_z_m, harmonics=run.harmonics)
+            weight_z_m=ph.weight_z_m, nose_z_m=d.probe_z_m, harmonics=harmonics)
         self.support_law = law
         # one period of every channel, finely tabulated
         p = self.periodic

@@ -701,7 +701,10 @@ class _VibrationRun(RunSim):
         self._lines = {}
         freqs = defect_frequencies(ph.geometry, self.speed_rpm,
                                    self.condition.contact_angle_inner_deg)
-        line_rng = np.random.default_rng([rig.seed, run_index, 0x11E])
+        # the waviness is the bearings', the same in every run and seen by every sensor: one
+        # phase per line and bearing, keyed by the seed only
+        line_rng = np.random.default_rng([rig.seed, 0x11E])
+        self._waviness_phases = {key: line_rng.uniform(0, 2 * np.pi, 2) for key in _LINES}
         for c in d.channels:
             y = c.direction == "y"
             if c.measures == "nose_displacement":
@@ -712,7 +715,7 @@ class _VibrationRun(RunSim):
             else:
                 tab = np.zeros(n_tab)
             self._tables[c.name] = np.append(tab, tab[0])       # closed for interpolation
-            self._lines[c.name] = self._bearing_lines(c, freqs, k_b_lin, line_rng)
+            self._lines[c.name] = self._bearing_lines(c, freqs, k_b_lin)
         self._background = {}
         fs = self.sample_rate_Hz
         sos = _signal.butter(2, min(run.background_corner_Hz, 0.45 * fs), fs=fs, output="sos")
@@ -737,7 +740,7 @@ class _VibrationRun(RunSim):
     def _dc_level(self, name: str) -> float:
         return float(np.mean(self._tables[name][:-1]))
 
-    def _bearing_lines(self, c, freqs: dict, k_b: float, rng) -> list[tuple[float, complex]]:
+    def _bearing_lines(self, c, freqs: dict, k_b: float) -> list[tuple[float, complex]]:
         """Lines from the bearings' waviness (cage: ball-size variation, BPFO/BPFI: raceway
         waviness, BSF: ball waviness): a geometric error w at a contact is a force k_b w on the
         rotor, through the rotor's receptance at the line frequency. Frequencies above the
@@ -745,15 +748,13 @@ class _VibrationRun(RunSim):
         d = self._rig._d
         waviness = d.running.waviness_m
         out = []
-        for key, fkey in (("cage", "cage_Hz"), ("bpfo", "bpfo_Hz"), ("bpfi", "bpfi_Hz"),
-                          ("bsf", "bsf_Hz")):
+        for key in _LINES:
             w = waviness[key]
-            f = float(freqs[fkey])
+            f = float(freqs[f"{key}_Hz"])
             if w <= 0 or not f < 0.45 * self.sample_rate_Hz or c.measures == "hammer_force":
-                rng.random(2)
                 continue
             amp = 0.0j
-            phases = rng.uniform(0, 2 * np.pi, 2)
+            phases = self._waviness_phases[key]
             for zb, ph in zip((d.supports.front_z_m, d.supports.rear_z_m), phases):
                 force = k_b * w * np.exp(1j * ph)
                 if c.measures == "nose_displacement":
@@ -810,4 +811,5 @@ class _VibrationRun(RunSim):
         return t
 
 
+_LINES = ("cage", "bpfo", "bpfi", "bsf")
 _TABLE = 8192   # points per shaft period of the tabulated periodic response

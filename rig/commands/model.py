@@ -65,12 +65,19 @@ def register(app: typer.Typer) -> None:
             geom = dataclasses.replace(geom, ball_expansion_per_K=ball_expansion)
         speeds = np.array(_numbers("--speed", speed))
         rises = np.array(_numbers("--delta-t", delta_t))
-        with warnings.catch_warnings(record=True) as caught:
+        from contextlib import nullcontext
+
+        from rig.console import progress_callback
+
+        big = speeds.size * rises.size > 2000      # a bar only where there is something to wait for
+        with warnings.catch_warnings(record=True) as caught, \
+                (progress_callback("bearing model") if big else nullcontext()) as callback:
             warnings.simplefilter("always", ConvergenceWarning)
             state = solve(geom, speed_rpm=speeds[:, None], delta_T_C=rises[None, :], preload_N=preload,
                           mode=mode, spring_rate_N_per_m=spring_rate, radial_load_N=radial_load,
                           axial_offset_m=axial_offset, reference_speed_rpm=reference_speed,
-                          reference_radial_load_N=None if reference_speed is None else 0.0)
+                          reference_radial_load_N=None if reference_speed is None else 0.0,
+                          callback=callback)
         for warning in caught:
             err_console.print(f"warning: {warning.message}")
 

@@ -2,6 +2,7 @@
 from __future__ import annotations
 
 import os
+import shutil
 import signal
 import subprocess
 import sys
@@ -13,6 +14,7 @@ import numpy as np
 import pytest
 
 from daq.store import open_session, repair, validate
+from daq.superblock import clear_status_flags
 from rig.cli import main
 from rigsim.errors import BadFileError
 
@@ -65,11 +67,18 @@ def _start(plan: Path, out: Path) -> subprocess.Popen:
                             text=True)
 
 
-def _stored_lengths(path: Path, run_id: str, repaired: bool) -> dict[str, int]:
-    """What the datasets hold, committed or not, read with h5py itself (beside the session)."""
-    with h5py.File(path, "r", swmr=not repaired, locking=False) as raw:
-        group = raw[f"runs/{run_id}/signals"]
-        return {name: group[name].shape[0] for name in group}
+def _stored_lengths(path: Path) -> dict[tuple[str, str], int]:
+    """What the signal datasets hold, committed or not, read with h5py itself from a copy whose
+    superblock flags are cleared (the crashed writer left them set)."""
+    copy = path.with_name(path.name + ".raw-copy")
+    shutil.copyfile(path, copy)
+    try:
+        clear_status_flags(copy)
+        with h5py.File(copy, "r") as raw:
+            return {(run_id, name): raw[f"runs/{run_id}/signals/{name}"].shape[0]
+                    for run_id in raw["runs"] for name in raw[f"runs/{run_id}/signals"]}
+    finally:
+        copy.unlink()
 
 
 def _wait_for(path: Path, process: subprocess.Popen, timeout_s: float = 60.0) -> None:
@@ -97,6 +106,7 @@ def test_sigkill_at_random_moments_keeps_every_committed_sample(plan, reference,
         assert process.returncode == -signal.SIGKILL
         if not out.exists():  # killed while the store was creating it: nothing was committed
             continue
+        stored = _stored_lengths(out)
         try:
             session = open_session(out)
             repaired = False
@@ -116,10 +126,10 @@ def test_sigkill_at_random_moments_keeps_every_committed_sample(plan, reference,
                 killed_while_recording += 1
             for run in s.runs:
                 commits = run.commits()
-                stored = _stored_lengths(out, run.run_id, repaired)
                 for name, sig in run.signals.items():
                     committed = int(commits["n_samples"][commits["signal"] == name.encode()].sum())
-                    assert len(sig) == committed <= stored[name]  # nothing uncommitted returned
+                    # nothing uncommitted is returned
+                    assert len(sig) == committed <= stored[(run.run_id, name)]
                     x = sig[:]
                     assert x.size == committed
                     # every committed sample is the sample the full recording has there
@@ -223,8 +233,7 @@ def test_free_recording_and_replay_through_the_cli(tmp_path, capsys):
 def test_acquire_help_lists_the_source_options():
     env = dict(os.environ, COLUMNS="200")
     done = subprocess.run(RIG + ["acquire", "--help"], capture_output=True, text=True, env=env,
-                          timeout=60)
-    assert done.returncode == 0
+                          timeout=60, check=True)
     for option in ("--plan", "--duration", "--rig", "--source", "--seed", "--realtime",
                    "--interface", "--channel", "--bitrate", "--bus-option", "--can-config"):
         assert option in done.stdout

@@ -311,7 +311,7 @@ class SessionWriter:
                 chunk = chunk_samples or _default_chunk(spec.sample_rate_Hz)
                 ds = g_sig.create_dataset(spec.name, shape=(0,), maxshape=(None,),
                                           dtype=np.dtype(spec.dtype).newbyteorder("<"),
-                                          chunks=(int(chunk),), fillvalue=np.nan)
+                                          chunks=(int(chunk),))
                 for fld in fields(SignalSpec):
                     if fld.name in ("name", "dtype"):
                         continue

@@ -257,6 +257,10 @@ class Recorder:
     def _check_plan(self, plan: Plan) -> None:
         roles = {c.role for c in self._channels.values() if c.kind == SIGNAL}
         kinds = {run.kind for step in plan.steps for run in step.runs}
+        settles = any(step.soak.settle_band_C is not None for step in plan.steps)
+        if settles and not any(c.role == "bearing_temperature" for c in self._channels.values()):
+            raise ConfigError(f"{plan.source}: the soaks wait for the bearing temperature to "
+                              "settle but no source has a bearing_temperature channel")
         if "impact" in kinds and "hammer_force" not in roles:
             raise ConfigError(f"{plan.source}: the plan has impact runs but the source has no "
                               "hammer_force channel")
@@ -672,6 +676,14 @@ class Recorder:
         self.stop("fail", reason)
 
     def _housekeeping(self) -> None:
+        tracker = self._soak_tracker
+        if tracker is not None and self._run is not None and self._run.request.kind == "soak":
+            # time passes even when no reading arrives: a time-only soak and a timeout end
+            tracker.tick(max(call_optional(s, "now_s") for s in self.sources))
+            if tracker.done or tracker.timed_out:
+                self._wake_main = True
+                with self._cond:
+                    self._cond.notify_all()
         now = time.monotonic()
         if now >= self._next_disk_check:
             self._next_disk_check = now + self.disk_check_interval_s

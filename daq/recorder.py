@@ -127,8 +127,7 @@ class _Channel:
     """The writer's state of one signal channel across the session."""
 
     info: ChannelInfo
-    next_counter: int | None = None
-    last_block: np.ndarray | None = None
+    last_block: np.ndarray | None = None  # for the live view's levels
     in_overload: bool = False
 
 
@@ -153,7 +152,8 @@ class _OpenRun:
         self.t_end_s = t_start_s
         self.complete = False
         self.hits: HitDetector | None = None
-        self.drops: dict[str, list[tuple[int, int]]] = {}
+        self.hammer: str | None = None  # the hammer_force signal the hits are found on
+        self.drops: dict[str, list[tuple[int, int]]] = {}  # signal -> (first counter, n) dropped
 
 
 class Recorder:
@@ -219,6 +219,7 @@ class Recorder:
         self._readers_stop = threading.Event()
         self._summary = RecordingSummary(self.path, "success", "")
         self.closing = False  # True once the session is being closed (signals are ignored then)
+        self._used = False
 
     # ---- the public surface --------------------------------------------------------------
     def stop(self, exit_status: str = "abort", reason: str = "stopped by the operator") -> None:
@@ -284,6 +285,9 @@ class Recorder:
         self._check_disk()
 
     def _open(self, plan_dict: dict) -> None:
+        if self._used:
+            raise ConfigError("a Recorder records one session: make a new one for the next")
+        self._used = True
         self.check_ready()
         series = [SeriesSpec(name=c.name, role=c.role, unit=c.unit, location=c.location,
                              sensor=c.sensor, source=c.source)
@@ -308,16 +312,14 @@ class Recorder:
         self._t0_ns = t0_ns
         self._wall_start = time.monotonic()
         self._init_writer_state()
+        self._queues = [queue.Queue(maxsize=self.queue_items) for _ in self.sources]
+        self._inflight = [None] * len(self.sources)
         self._writer_thread = threading.Thread(target=self._writer_main, name="rig-writer",
                                                daemon=True)
+        self._readers = [threading.Thread(target=self._reader_main, args=(index, source),
+                                          name=f"rig-reader-{index}", daemon=True)
+                         for index, source in enumerate(self.sources)]
         self._writer_thread.start()
-        self._readers = []
-        for index, source in enumerate(self.sources):
-            self._queues.append(queue.Queue(maxsize=self.queue_items))
-            self._inflight.append(None)
-            thread = threading.Thread(target=self._reader_main, args=(index, source),
-                                      name=f"rig-reader-{index}", daemon=True)
-            self._readers.append(thread)
         for thread in self._readers:
             thread.start()
 
@@ -727,8 +729,6 @@ class Recorder:
                 record_length_s=DEFAULT_RECORD_LENGTH_S if math.isnan(length) else length,
                 range_max_N=hammer[0].range_max)
             state.hammer = hammer[0].name
-        else:
-            state.hammer = None
         self._run = state
         if not request.record_signals:
             # a soak only logs the slow channels: its signals are declared and stay empty
@@ -857,8 +857,6 @@ class Recorder:
             self._data_clock_s = max(self._data_clock_s, t_first + n / channel.info.sample_rate_Hz)
             if state is not None and state.request.record_signals and block.channel in state.signals:
                 in_run.append(block)
-            else:
-                channel.next_counter = block.first_sample + n
         if not in_run:
             return
         if state.writer is None:
@@ -962,7 +960,6 @@ class Recorder:
                 pending.append(samples)
             host_ns = max(host_ns, int(block.host_time_ns))
             state.expected[block.channel] = block.first_sample + len(block.samples)
-            self._signal_state[block.channel].next_counter = state.expected[block.channel]
             state.written[block.channel] += len(samples)
             state.t_end_s = max(state.t_end_s, t0 + len(samples) / fs)
             self._summary.samples_written += len(samples)

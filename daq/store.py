@@ -15,9 +15,16 @@ Crash safety rests on two things:
   anything beyond it (a block caught mid-write, a phantom all-zero block) is not. Readers never
   return a sample beyond it.
 
-A killed SWMR writer leaves the superblock's status flags set, so a normal open fails; readers
-here fall back to a SWMR read-only open (and warn), and :func:`repair` clears the flags, truncates
-every signal to its commit log and marks what never ended as failed (see :func:`repair`).
+A killed writer leaves the superblock's status flags set, so a normal open fails; readers here
+fall back to a SWMR read-only open, or to a view of the file with the flags cleared in a copy of
+the superblock (and warn), and :func:`repair` clears the flags on disk, truncates every signal to
+its commit log and marks what never ended as failed (see :func:`repair`).
+
+A full disk ends the session with exit status "fail" and DiskFullError: the writer keeps
+``reserve_bytes`` free (checked against the disk and RLIMIT_FSIZE) and a small ballast file
+beside the session, so the end attributes still fit; a handle whose flush failed is never
+closed normally (HDF5 would keep it dirty and crash at exit) -- see
+:meth:`SessionWriter._abandon`.
 """
 from __future__ import annotations
 
@@ -699,7 +706,8 @@ def open_session(path: str | os.PathLike, *, follow: bool = False) -> Session:
 
     ``follow=True`` opens with ``swmr=True`` so a file being recorded can be read, and
     :meth:`Session.refresh` shows what was committed since. A crashed recorder's file (status
-    flags still set) is opened the same way, read-only, with a warning advising ``rig repair``.
+    flags still set) is read all the same, read-only and without writing a byte, with a warning
+    advising ``rig repair`` (see :meth:`Session._open_file`).
     Raises BadFileError for a missing path, a directory, a non-HDF5 or truncated file, an HDF5
     file that is not a rig session, and a format_version above 1.
     """

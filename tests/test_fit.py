@@ -48,6 +48,22 @@ def test_linear_fit_equals_the_closed_form_with_its_band() -> None:
     assert line.dof == n - 2 and line.chi2 == pytest.approx(residual @ residual / 3.0e4 ** 2)
 
 
+def test_a_common_systematic_error_adds_its_closed_form_covariance() -> None:
+    # scaling every point by (1 + d) scales the fitted line by (1 + d): the intercept moves by
+    # d a and the slope by d b, so the added covariance is s_d^2 [a b]^T [a b]
+    truth = 6.67e6 + 2.0e4 * (TEMPERATURES_C - 20.0)
+    plain = _data(truth, np.full(TEMPERATURES_C.size, 3.0e4), seed=1)
+    with_sys = fit.StiffnessData(plain.run_ids, plain.temperature_C, plain.stiffness_N_per_m,
+                                 plain.sigma_N_per_m, systematic_fraction=0.002)
+    a_fit = fit.fit_explanation(fit.linear_explanation(plain, 20.0), plain)
+    b_fit = fit.fit_explanation(fit.linear_explanation(with_sys, 20.0), with_sys)
+    a = a_fit.parameter("stiffness_ref_N_per_m").value
+    b = a_fit.parameter("slope_N_per_m_per_C").value
+    expected = a_fit.covariance + 0.002 ** 2 * np.outer([a, b], [a, b])
+    np.testing.assert_allclose(b_fit.covariance, expected, rtol=1e-6)
+    assert b_fit.parameter("slope_N_per_m_per_C").value == pytest.approx(b, rel=1e-9)
+
+
 def test_intervals_cover_the_truth_at_their_rate() -> None:
     truth = 6.67e6 + 2.0e4 * (TEMPERATURES_C - 20.0)
     covered = 0

@@ -47,7 +47,7 @@ import numpy as np
 from daq.monitor import clipped_mask
 from daq.plan import _Table
 from daq.store import FLAG_CLIPPED, ROLES, UNITS, SeriesSpec, SessionWriter, SignalSpec
-from rigsim.errors import BadFileError, ConfigError
+from rigsim.errors import BadFileError, ConfigError, DriverError
 
 _CHUNK = 1 << 20
 _RUN_KINDS = ("impact", "vibration", "soak")
@@ -188,7 +188,10 @@ def load_map(path: str | Path) -> _Map:
 
 # ---- TDMS ------------------------------------------------------------------------------------
 def _import_tdms(path: Path, out: Path, cmap: _Map, overwrite: bool) -> ImportResult:
-    from nptdms import TdmsFile
+    try:
+        from nptdms import TdmsFile
+    except ImportError:
+        raise DriverError("reading TDMS needs npTDMS: pip install 'bearing-rig[tdms]'") from None
 
     logger = logging.getLogger("nptdms")
     level = logger.level

@@ -49,6 +49,7 @@ class SessionInfo:
     rig: dict = field(default_factory=dict)
     plan: dict = field(default_factory=dict)
     warnings: list[str] = field(default_factory=list)
+    span_s: float | None = None              # session time of the last run's end
 
 
 @dataclass
@@ -247,6 +248,8 @@ def _summary(inputs: ReportInputs) -> Section:
         ["bearing", (session.bearing if session and session.bearing else
                      result.get("bearing") or DASH)],
         ["session created (UTC)", session.created_utc if session and session.created_utc else DASH],
+        ["recording span (session time)", f"{session.span_s / 3600:.2f} h"
+         if session and session.span_s is not None else DASH],
         ["session uuid", session.session_uuid if session and session.session_uuid else DASH],
         ["exit status", (session.exit_status or "absent (the recorder did not close the file)")
          if session else DASH],
@@ -939,6 +942,7 @@ def session_info(path: str | Path) -> SessionInfo:
     with open_session(path) as session:
         attrs = session.attrs
         warnings = list(session.warnings)
+        ends = [r.t_end_s for r in session.runs if r.t_end_s is not None and math.isfinite(r.t_end_s)]
 
     def text(key: str) -> str | None:
         value = attrs.get(key)
@@ -948,7 +952,7 @@ def session_info(path: str | Path) -> SessionInfo:
     plan = attrs.get("plan") if isinstance(attrs.get("plan"), dict) else {}
     return SessionInfo(str(path), text("bearing"), text("created_utc"), text("software"),
                        text("session_uuid"), text("exit_status"), text("reason"), rig, plan,
-                       warnings)
+                       warnings, max(ends) if ends else None)
 
 
 def details_from_session_result(session_result) -> tuple[dict[str, ImpactDetail], list[Spectrum]]:

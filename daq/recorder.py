@@ -748,9 +748,9 @@ class Recorder:
             if lost:
                 self._gap_event(state, name, state.t_end_s, lost,
                                 "lost at the end of the run: recorder queue full")
-        t_end = state.t_end_s
-        if not state.request.record_signals:
-            t_end = max(t_end, self._data_clock_s)
+        t_end = state.t_end_s  # the end of the last sample written
+        if not state.request.record_signals or not any(state.written.values()):
+            t_end = max(t_end, self._data_clock_s)  # a run of slow channels only
         state.writer.end(t_end_s=t_end, exit_status=exit_status, reason=reason)
         self._last_run_id = state.run_id
         if state.run_id is not None:

@@ -321,3 +321,15 @@ setpoint_C = 30.0
         assert abs(v[t <= soak.t_end_s][-1] - 30.0) <= 0.5  # soaked on the bus's readings
         assert set(impact.signals) == {"hammer", "disp_x"} and len(impact.signals["hammer"]) > 0
         assert s.attrs["rig"]["sources"][1]["source"] == "fake-slow"
+
+
+def test_a_source_of_slow_channels_only_records_series_and_marks_the_window(tmp_path: Path):
+    summary = Recorder([SlowSource()], tmp_path / "slow-only.h5").record_free(0.5)
+    assert summary.exit_status == "success" and summary.run_ids == []
+    with open_session(tmp_path / "slow-only.h5") as s:
+        assert s.run_ids == []  # the store makes no run without a signal
+        markers = s.events()
+        assert list(markers.kind) == ["marker", "marker"]
+        assert markers.t_s.iloc[1] - markers.t_s.iloc[0] >= 0.5
+        t, v = s.series_arrays("temp_front")
+        assert len(t) >= 5 and t[-1] >= markers.t_s.iloc[0] + 0.45

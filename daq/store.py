@@ -1207,7 +1207,7 @@ def repair(path: str | os.PathLike) -> list[str]:
     recorder is still writing.
     """
     path = Path(path)
-    _check_path(path)
+    open_session(path).close()   # a rig session of a known version? (read-only, crashed or not)
     actions: list[str] = []
     try:
         flags = superblock.clear_status_flags(path)

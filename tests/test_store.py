@@ -218,6 +218,7 @@ def test_context_manager_statuses(tmp_path):
         run = w.begin_run("impact", [FORCE], t_start_s=0.0)
         run.append("force", np.ones(100))
         raise ValueError("sensor fell off")
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["f.h5"]   # no ballast, no temp file
     with open_session(tmp_path / "f.h5") as s:
         assert s.attrs["exit_status"] == "fail"
         assert "sensor fell off" in s.attrs["reason"]
@@ -300,6 +301,18 @@ def test_phantom_block_beyond_commit_log(session_path):
         assert f["runs/run-0001/signals/force"].shape == (5000,)
         log = json.loads(f.attrs["repair_log"])
         assert log[0]["actions"] == actions
+
+
+def test_repair_leaves_other_hdf5_files_alone(tmp_path):
+    path, copy = tmp_path / "other.h5", tmp_path / "other-open.h5"
+    with h5py.File(path, "w", libver="latest") as f:
+        f["x"] = np.arange(4)
+        f.flush()
+        shutil.copy(path, copy)               # flags set, like a crashed file
+    raw = copy.read_bytes()
+    with pytest.raises(BadFileError, match="not a rig session"):
+        repair(copy)
+    assert copy.read_bytes() == raw
 
 
 def test_newer_format_version_is_refused(session_path):

@@ -727,15 +727,16 @@ class _VibrationRun(RunSim):
             self._background[c.name] = (sos, rms / gain) if rms > 0 else None
         self._cycles_per_sample = (self.speed_rpm / 60.0) / fs
         names = [c.name for c in d.channels]
-        self._stack = np.stack([self._tables[n] for n in names], axis=1)   # (n_tab + 1, n_ch)
         # lines: per frequency, the phasor over one frame and every channel's amplitude
         by_freq: dict[float, dict[int, complex]] = {}
         for ci, n in enumerate(names):
             for f, amp in self._lines[n]:
                 by_freq.setdefault(f, {})[ci] = amp
         k = np.arange(FRAME)
-        self._line_phasors = [(f, np.exp(2j * np.pi * f / fs * k), amps)
-                              for f, amps in sorted(by_freq.items())]
+        self._line_phasors = []
+        for f, amps in sorted(by_freq.items()):
+            phasor = np.exp(2j * np.pi * f / fs * k)
+            self._line_phasors.append((f, (phasor.real.copy(), phasor.imag.copy()), amps))
 
     def _dc_level(self, name: str) -> float:
         return float(np.mean(self._tables[name][:-1]))
@@ -775,19 +776,26 @@ class _VibrationRun(RunSim):
         cyc = np.arange(start, stop, dtype=np.float64) * self._cycles_per_sample
         pos = (cyc - np.floor(cyc)) * _TABLE
         i0 = pos.astype(np.intp)
-        w = (pos - i0)[:, None]
-        lo = self._stack[i0]
-        x_all = lo + w * (self._stack[i0 + 1] - lo)          # (m, n_ch), linear interpolation
+        w = pos - i0
+        i1 = i0 + 1
         fs = self.sample_rate_Hz
-        for f, phasor, amps in self._line_phasors:
-            shift = np.exp(2j * np.pi * f / fs * start)
-            re, im = phasor.real[:m], phasor.imag[:m]
-            for ci, amp in amps.items():
-                c = amp * shift
-                x_all[:, ci] += c.real * re - c.imag * im
+        shifts = {f: np.exp(2j * np.pi * f / fs * start) for f, _, _ in self._line_phasors}
+        tmp = np.empty(m)
         data = {}
         for ci, c in enumerate(self._rig._d.channels):
-            x = np.ascontiguousarray(x_all[:, ci])
+            tab = self._tables[c.name]
+            lo = tab[i0]
+            x = tab[i1]
+            x -= lo
+            x *= w
+            x += lo                                    # linear interpolation in the period
+            for f, (re, im), amps in self._line_phasors:
+                if ci in amps:
+                    amp = amps[ci] * shifts[f]
+                    np.multiply(re[:m], amp.real, out=tmp)
+                    x += tmp
+                    np.multiply(im[:m], amp.imag, out=tmp)
+                    x -= tmp
             bg = self._background[c.name]
             if bg is not None:
                 sos, scale = bg
@@ -796,7 +804,8 @@ class _VibrationRun(RunSim):
                     zi = np.zeros((sos.shape[0], 2))
                 white = self._noise(ci, _STREAM_BACKGROUND, frame)[:m]
                 y, state[("bg", ci)] = _signal.sosfilt(sos, white, zi=zi)
-                x += scale * y
+                y *= scale
+                x += y
             data[c.name] = x
         return data
 

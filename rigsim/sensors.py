@@ -177,10 +177,10 @@ class Channel:
     def measure(self, quantity: np.ndarray, noise: np.ndarray | None = None) -> np.ndarray:
         """Engineering units in, engineering units out, through the whole chain of the module."""
         s = self.sensor.sensitivity_V_per_unit
-        x = np.asarray(quantity, dtype=float)
+        volts = np.array(quantity, dtype=float)           # a copy: the input is left alone
         if noise is not None and self.sensor.noise_rms > 0:
-            x = x + self.sensor.noise_rms * noise
-        volts = x * s
+            volts += self.sensor.noise_rms * np.asarray(noise, dtype=float)
+        volts *= s
         if self._sos is not None:
             if self._zi is None and len(volts):
                 # the coupling capacitor has settled on the signal's DC level: no start-up
@@ -190,8 +190,14 @@ class Channel:
                 self._zi = _signal.sosfilt_zi(self._sos) * dc_V
             if self._zi is not None:
                 volts, self._zi = _signal.sosfilt(self._sos, volts, zi=self._zi)
-        volts = clip(quantise(volts, self.adc.lsb_V), *self._limits_V)
-        return volts / s
+        # quantise (mid-tread, in volts), clip at the range, back to engineering units
+        lsb = self.adc.lsb_V
+        np.divide(volts, lsb, out=volts)
+        np.round(volts, out=volts)
+        volts *= lsb
+        np.clip(volts, *self._limits_V, out=volts)
+        np.divide(volts, s, out=volts)
+        return volts
 
 
 def accelerometer(*, model: str = "PCB 352C33", sensitivity_V_per_g: float = 0.100,

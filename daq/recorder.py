@@ -719,6 +719,8 @@ class Recorder:
     def _w_begin_run(self, request: RunRequest, signals: list[ChannelInfo], t_start_s: float,
                      preload_N: float, label: str) -> None:
         state = _OpenRun(request, signals, t_start_s, preload_N, label)
+        for channel in self._signal_state.values():  # an overload episode ends with its run
+            channel.in_overload = False
         hammer = [c for c in signals if c.role == "hammer_force"]
         if hammer:
             level = request.trigger_level_N

@@ -6,4 +6,12 @@ project: ``daq``, ``analysis`` and ``rig`` build on it, never the other way roun
 from rigsim.errors import RigError
 from rigsim.version import SOFTWARE, __version__
 
-__all__ = ["RigError", "SOFTWARE", "__version__"]
+__all__ = ["RigError", "SOFTWARE", "__version__", "Rig"]
+
+
+def __getattr__(name: str):
+    # ``rigsim.Rig`` without importing scipy and the physics at ``import rigsim``
+    if name == "Rig":
+        from rigsim.rig import Rig
+        return Rig
+    raise AttributeError(f"module 'rigsim' has no attribute {name!r}")

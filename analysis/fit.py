@@ -293,7 +293,7 @@ def fit_explanation(explanation: Explanation, data: StiffnessData, *,
         unit = next(p.unit for p in explanation.parameters if p.name == name)
         warnings.append(f"{explanation.name}: {name} {note}; held at its nominal "
                         f"{nominal[name]:.4g} {unit}")
-    return _model_fit(explanation, data, free, start, solution, notes, warnings)
+    return _model_fit(explanation, data, free, solution, notes, warnings)
 
 
 @dataclass
@@ -420,8 +420,7 @@ def _correlation(covariance: np.ndarray) -> np.ndarray:
 
 
 def _model_fit(explanation: Explanation, data: StiffnessData, free: Sequence[Parameter],
-               start: dict[str, float], solution: _Solution, notes: dict[str, str],
-               warnings: list[str]) -> ModelFit:
+               solution: _Solution, notes: dict[str, str], warnings: list[str]) -> ModelFit:
     from scipy import stats
 
     n, p = data.n, len(free)
@@ -436,9 +435,8 @@ def _model_fit(explanation: Explanation, data: StiffnessData, free: Sequence[Par
         value = solution.values[q.name]
         if q.name in free_index:
             s = float(std[free_index[q.name]])
-            parameters.append(FittedParameter(q.name, q.unit, value, s,
-                                              (float(value - quantile * s), float(value + quantile * s)), True,
-                                              q.label))
+            interval = (float(value - quantile * s), float(value + quantile * s))
+            parameters.append(FittedParameter(q.name, q.unit, value, s, interval, True, q.label))
         else:
             parameters.append(FittedParameter(q.name, q.unit, value, None, None, False, q.label,
                                               notes.get(q.name, "held fixed")))

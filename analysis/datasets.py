@@ -133,7 +133,7 @@ def _parse_figure(source: Path, index: int, entry: dict) -> PaperFigure:
         raise BadFileError(f"{where}: missing key {missing[0]!r}")
     unknown = set(entry) - set(_REQUIRED) - set(_CONDITIONS)
     if unknown:
-        raise BadFileError(f"{where}: unknown key {sorted(unknown)[0]!r}")
+        raise BadFileError(f"{where}: unknown key {min(unknown)!r}")
     value = entry["value"]
     if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value):
         raise BadFileError(f"{where}: 'value' must be a finite number, got {value!r}")

@@ -256,8 +256,8 @@ def _summary(inputs: ReportInputs) -> Section:
         ["recorded with", session.software if session and session.software else DASH],
         ["analysed with", str(result.get("software") or DASH)],
         ["report by", SOFTWARE],
-        ["runs", f"{len(runs)}: {kinds['impact']} impact, {kinds['vibration']} vibration, "
-                 f"{kinds['soak']} soak"],
+        ["runs", (f"{len(runs)}: {kinds['impact']} impact, {kinds['vibration']} vibration, "
+                 f"{kinds['soak']} soak")],
         ["bearing temperatures", f"{fmt(min(temps), 4)} to {fmt(max(temps), 4)} °C"
          if temps else DASH],
         ["speeds of the vibration runs", ", ".join(f"{s:g} rpm" for s in speeds) or DASH],
@@ -333,9 +333,9 @@ def _impact_run_section(run: dict, detail: ImpactDetail | None) -> Section:
                                 ["hit", "t (s)", "peak force (N)", "verdict"],
                                 rows or [[DASH] * 4]))
     if detail is None:
-        section.blocks.append(Notice([f"{run_id}: hit times, forces and the FRF are not in the "
+        section.blocks.append(Notice([(f"{run_id}: hit times, forces and the FRF are not in the "
                                       "result file and no session file was available to "
-                                      "recompute them"]))
+                                      "recompute them")]))
         return section
     if len(detail.hit_t_s):
         section.blocks.append(ReportFigure(
@@ -378,8 +378,8 @@ def _stiffness_section(inputs: ReportInputs) -> Section:
         ["change over the range", _pct(trend.get("change_percent"))],
     ]))
     if not trend or trend.get("slope_N_per_m_per_C") is None:
-        section.blocks.append(Notice(["the result has no stiffness trend (fewer than two impact "
-                                      "runs with a stiffness)"]))
+        section.blocks.append(Notice([("the result has no stiffness trend (fewer than two impact "
+                                      "runs with a stiffness)")]))
     comparison = inputs.comparison
     if comparison is None:
         reasons = [w for w in inputs.warnings if "fit" in w or "rig description" in w]
@@ -527,8 +527,8 @@ def _vibration_sections(inputs: ReportInputs) -> list[Section]:
           _pct(c.get("peak_to_peak_change_percent"))] for c in changes]
         or [[DASH] * 6]))
     if not changes:
-        section.blocks.append(Notice(["the result has no vibration change (needs vibration runs "
-                                      "at two temperatures and one speed)"]))
+        section.blocks.append(Notice([("the result has no vibration change (needs vibration runs "
+                                      "at two temperatures and one speed)")]))
     sections = [section]
     spectra = Section("Spectra with the bearing's defect lines", "spectra", level=3)
     if inputs.spectra:
@@ -558,8 +558,8 @@ def _vibration_sections(inputs: ReportInputs) -> list[Section]:
                                     ["speed (rpm)"] + [figs.DEFECT_STYLES.get(k, (k,))[0]
                                                        for k in keys], rows))
     else:
-        spectra.blocks.append(Notice(["no spectra: the result file does not carry them and no "
-                                      "session file was available to compute them"]))
+        spectra.blocks.append(Notice([("no spectra: the result file does not carry them and no "
+                                      "session file was available to compute them")]))
     sections.append(spectra)
     return sections
 
@@ -765,8 +765,8 @@ def render_html(report: Report, *, progress: ProgressCallback | None = None) -> 
     out = ["<!DOCTYPE html>", '<html lang="en"><head><meta charset="utf-8">',
            f"<title>{html.escape(report.title)}</title>", f"<style>{CSS}</style></head><body>",
            f"<h1>{html.escape(report.title)}</h1>",
-           f'<p class="meta">Written {html.escape(report.generated_utc)} by '
-           f"{html.escape(SOFTWARE)}.</p>", "<nav><ul>"]
+           (f'<p class="meta">Written {html.escape(report.generated_utc)} by '
+           f"{html.escape(SOFTWARE)}.</p>"), "<nav><ul>"]
     for s in report.sections:
         indent = ' style="margin-left:1em"' if s.level > 2 else ""
         out.append(f'<li{indent}><a href="#{html.escape(s.key)}">{html.escape(s.title)}</a></li>')
@@ -1136,8 +1136,8 @@ def _rig_rows(model) -> list[tuple[str, str]]:
         ("bearing positions (m from the rear end)", ", ".join(f"{z:g}" for z in model.bearing_z_m)),
         ("hammer position (m)", f"{model.hammer_z_m:g}"),
         ("shaft length (m), mass (kg)", f"{model.shaft.length_m:g}, {model.shaft.mass_kg:.3g}"),
-        ("preload", f"{model.preload_mode}, {model.preload_N:g} N at "
-                    f"{model.reference_temperature_C:g} °C"),
+        ("preload", (f"{model.preload_mode}, {model.preload_N:g} N at "
+                    f"{model.reference_temperature_C:g} °C")),
         ("thermal interference (m/K, described)", fmt(model.interference_rate_m_per_K)),
         ("housing stiffness (N/m, described)", fmt(model.housing_stiffness_N_per_m)),
     ]

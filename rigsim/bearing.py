@@ -917,6 +917,18 @@ def _newton_rings(op, preload_N, radial_load_N, target_axial_m, mode, spring_rat
         da, dr = _solve_2x2(mat, rhs_a, -res_r + wr)
         singular = (da == 0.0) & (dr == 0.0)
         da = np.where(singular & (row_a[0] != 0.0), rhs_a / np.where(row_a[0] != 0.0, row_a[0], 1.0), da)
+        # no inner contact at all (the balls ride on the outer race): no stiffness tells how far
+        # to go, so close the smallest gap (along its contact line) and let Newton take over
+        idle = np.all(c.load_inner == 0.0, axis=1)
+        if np.any(idle):
+            nearest = np.argmax(c.deflection_inner, axis=1)[:, None]
+            gap = -np.take_along_axis(c.deflection_inner, nearest, axis=1)[:, 0]
+            sin_i = np.abs(np.sin(np.take_along_axis(c.angle_inner, nearest, axis=1)[:, 0]))
+            push_a = idle & (res_a < 0.0) & (mode != "rigid")
+            da = np.where(push_a, 1.01 * gap / np.maximum(sin_i, 0.1), da)
+            push_r = idle & (res_r < 0.0)
+            cos_0 = np.abs(np.cos(c.angle_inner[:, 0]))
+            dr = np.where(push_r, -1.01 * c.deflection_inner[:, 0] / np.maximum(cos_0, 0.1), dr)
         da = np.clip(da, -step_limit, step_limit)
         dr = np.clip(dr, -step_limit, step_limit)
         # the balls follow: dX = -J^-1 (E + dE/dA dA), dA = (da, dr cos psi)

@@ -419,7 +419,8 @@ def test_non_convergence_is_reported_never_silent(monkeypatch):
         solve(B7007C, speed_rpm=5000.0, preload_N=300.0, strict=True)
 
 
-@pytest.mark.parametrize("case", ["spring", "rigid", "standstill-set", "elastic", "rings", "slow"])
+@pytest.mark.parametrize("case", ["spring", "rigid", "standstill-set", "elastic", "rings", "slow",
+                                  "deep-groove"])
 def test_wide_sweeps_converge(case):
     """Every mode over wide ranges, with radial loads that unload balls and slow speeds where a
     ball riding on the outer race alone is barely held: no point may fail."""
@@ -437,10 +438,13 @@ def test_wide_sweeps_converge(case):
         "rings": {"mode": "rigid", "inner_ring_delta_T_C": rng.uniform(0, 60, n),
                   "outer_ring_delta_T_C": rng.uniform(0, 60, n)},
         "slow": {"speed_rpm": rng.uniform(0, 300, n), "preload_N": rng.uniform(0, 100, n)},
+        # clearance, no axial force: at speed the balls leave the inner race until the load comes
+        "deep-groove": {"preload_N": 0.0, "radial_load_N": rng.uniform(0, 3000, n)},
     }[case]
+    geometry = iso_bearing(0.010e-3) if case == "deep-groove" else B7007C
     with warnings.catch_warnings():
         warnings.simplefilter("error", ConvergenceWarning)
-        s = solve(B7007C, **(common | extra))
+        s = solve(geometry, **(common | extra))
     assert np.all(s.converged)
     assert np.all(s.ball_contact_load_inner_N >= 0.0)
 

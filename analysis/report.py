@@ -223,7 +223,9 @@ def _all_warnings(inputs: ReportInputs) -> list[str]:
     if inputs.session is not None:
         sources.append(inputs.session.warnings)
     for run in inputs.result.get("runs", []):
-        sources.append(f"{run.get('run_id', '?')}: {w}" for w in run.get("warnings") or [])
+        run_id = str(run.get("run_id", "?"))
+        sources.append(w if str(w).startswith(run_id) else f"{run_id}: {w}"
+                       for w in run.get("warnings") or [])
     if inputs.comparison is not None:
         sources.append(inputs.comparison.warnings)
     if inputs.bearing_model is not None:

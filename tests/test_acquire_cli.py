@@ -237,3 +237,26 @@ def test_acquire_help_lists_the_source_options():
     for option in ("--plan", "--duration", "--rig", "--source", "--seed", "--realtime",
                    "--interface", "--channel", "--bitrate", "--bus-option", "--can-config"):
         assert option in done.stdout
+
+
+def test_slow_writer_in_a_real_process(tmp_path):
+    """The simulator at wall-clock pace and a writer made slow (test aid): the queue stays within
+    its bound and every loss is a gap event (memory: tests/test_recorder.py, with far more data
+    than the simulator makes in real time)."""
+    out = tmp_path / "slow.h5"
+    process = subprocess.Popen(RIG + ["acquire", "--duration", "3", "--realtime", "--out",
+                                      str(out), "--quiet", "--queue-items", "2",
+                                      "--test-writer-delay", "0.4"],
+                               stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    stdout, stderr = process.communicate(timeout=120)
+    assert process.returncode == 0, stderr
+    assert "queue peak 2/2" in stdout
+    with open_session(out) as s:
+        run = s.runs[0]
+        events = run.events()
+        gaps = events[events.kind == "gap"]
+        assert len(gaps) > 0 and all("recorder queue full" in n for n in gaps.note)
+        for name, sig in run.signals.items():
+            lost = gaps[gaps.channel == name]
+            inside = ~lost.note.str.contains("at the end of the run")
+            assert lost.value[inside].sum() == np.isnan(sig[:]).sum()

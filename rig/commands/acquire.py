@@ -4,6 +4,7 @@ from __future__ import annotations
 import math
 import signal
 import sys
+import time
 from pathlib import Path
 
 import typer
@@ -49,7 +50,12 @@ def register(app: typer.Typer) -> None:
                                                 "play back."),
         min_free_mb: float = typer.Option(200.0, "--min-free-mb", help="Stop cleanly when less "
                                           "than this is free on the output's disk."),
+        queue_items: int = typer.Option(64, "--queue-items", help="Reads each source's queue "
+                                        "holds before blocks are dropped (and recorded as gaps)."),
         quiet: bool = typer.Option(False, "--quiet", help="No progress display."),
+        test_writer_delay: float = typer.Option(0.0, "--test-writer-delay", hidden=True,
+                                                help="TEST AID: seconds the writer thread "
+                                                "sleeps before each write."),
     ) -> int:
         """Record a session: a campaign plan (setpoints, soaks, impact and vibration runs) or a
         free recording, from the software rig or real hardware, into one HDF5 session file."""
@@ -86,9 +92,12 @@ def register(app: typer.Typer) -> None:
                 raise ConfigError(f"--source {' --source '.join(names)} needs --plan PLAN.toml "
                                   "or --duration S")
         display = _Display(quiet)
-        recorder = Recorder(sources, out, overwrite=overwrite,
+        if queue_items < 1:
+            raise ConfigError(f"--queue-items {queue_items}: must be at least 1")
+        hook = (lambda: time.sleep(test_writer_delay)) if test_writer_delay > 0 else None
+        recorder = Recorder(sources, out, overwrite=overwrite, queue_items=queue_items,
                             min_free_bytes=min_free_mb * 1e6, live=display.live,
-                            prompt=display.prompt, progress=display.progress)
+                            prompt=display.prompt, progress=display.progress, writer_hook=hook)
         recorder.check_ready()  # before the display: a refusal is one line
         with _stop_on_signals(recorder), display.running(out):
             if the_plan is not None:
@@ -265,6 +274,7 @@ def _report(summary) -> int:
                        "everything committed is readable)")
     line = (f"{summary.path}: {len(summary.run_ids)} run(s), {summary.samples_written} samples, "
             f"{summary.n_hits} hits, {summary.n_gaps} gaps ({summary.samples_lost} samples lost), "
+            f"queue peak {summary.max_queue_depth}/{summary.queue_items}, "
             f"exit status {summary.exit_status}")
     if summary.exit_status == "abort":
         typer.echo(f"aborted: {summary.reason}", err=True)

@@ -672,7 +672,8 @@ class RunWriter:
                                    f"/runs/{self.run_id}/events")
 
     def end(self, *, t_end_s: float, exit_status: str = "success", reason: str = "") -> None:
-        """Leave SWMR, write ``t_end_s``/``exit_status``/``reason``, re-enter SWMR."""
+        """Leave SWMR, cut the signals to the commit log, write ``t_end_s``/``exit_status``/
+        ``reason``. SWMR is switched on again by the session's next write."""
         self._check_writable()
         _check_choice(exit_status, EXIT_STATUSES, "exit_status")
         s = self._session

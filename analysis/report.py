@@ -1205,3 +1205,22 @@ def recommend(source: str | Path, *, target_stiffness_N_per_m: float | None = No
                                                     speed_rpm=speed_rpm, signal=signal,
                                                     metric=metric)
     return answers, warnings
+
+
+def add_recommendations(inputs: ReportInputs, *, target_stiffness_N_per_m: float | None = None,
+                        target_vibration_percent: float | None = None,
+                        max_temperature_C: float = 80.0) -> None:
+    """Add the setpoints for these targets to the report's inputs (its last section shows them)."""
+    from analysis.fit import temperature_for_stiffness, temperature_for_vibration_change
+
+    if target_stiffness_N_per_m is not None:
+        if inputs.comparison is None:
+            inputs.warnings.append("no model fit: no setpoint for the stiffness target")
+        else:
+            chosen = inputs.comparison.fit(inputs.comparison.preferred or "linear")
+            low = float(np.min(inputs.comparison.data.temperature_C))
+            inputs.recommendations.append(temperature_for_stiffness(
+                chosen, target_stiffness_N_per_m, range_C=(low, max_temperature_C)))
+    if target_vibration_percent is not None:
+        inputs.recommendations += temperature_for_vibration_change(inputs.result,
+                                                                   target_vibration_percent)

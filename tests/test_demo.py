@@ -4,8 +4,8 @@ from __future__ import annotations
 import json
 
 import pytest
-
 from report_fixtures import assert_complete, parse_report
+
 from rig.cli import main
 
 # The paper's campaign reduced to what a test can afford: three temperatures, short soaks, four
@@ -99,9 +99,12 @@ def test_demo_report_is_complete(demo) -> None:
 def test_report_from_the_result_json_uses_the_session_beside_it(demo, tmp_path) -> None:
     _, folder = demo
     out = tmp_path / "again.html"
-    assert main(["report", str(folder / "result.json"), "--out", str(out)]) == 0
+    assert main(["report", str(folder / "result.json"), "--out", str(out),
+                 "--target-vibration-change", "-99"]) == 0
     parsed = parse_report(out.read_text(encoding="utf-8"))
     assert_complete(parsed)
+    setpoints = next(t for t in parsed.tables if t["caption"].startswith("Bearing temperature"))
+    assert setpoints["rows"] and all(row[2] == "no" for row in setpoints["rows"])   # -99 %
     hits = next(t for t in parsed.tables if t["caption"].endswith("hits and their verdicts"))
     assert all(row[1] != "—" for row in hits["rows"])   # hit times recomputed from the session
 

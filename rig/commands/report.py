@@ -17,11 +17,17 @@ def register(app: typer.Typer) -> None:
         pdf: Path | None = typer.Option(None, "--pdf", help="Also write the same content as a PDF."),
         rig: Path | None = typer.Option(None, "--rig", help="Rig file for the model fit (default: "
                                         "the rig stored in the session)."),
+        target_stiffness: float | None = typer.Option(
+            None, "--target-stiffness", help="Also give the setpoint for this stiffness, N/m."),
+        target_vibration_change: float | None = typer.Option(
+            None, "--target-vibration-change",
+            help="Also give the setpoints for this vibration change from the coldest run, %."),
     ) -> None:
         """Write the report: runs, stiffness and vibration trends, model fit, the paper beside it."""
         from rig.console import console, progress_callback
 
-        written = _write_report(source, out, pdf, rig, progress_callback)
+        written = _write_report(source, out, pdf, rig, progress_callback,
+                                targets=(target_stiffness, target_vibration_change))
         for path in written:
             console.print(f"wrote {path}", markup=False, highlight=False, soft_wrap=True)
 
@@ -131,7 +137,7 @@ def _demo(outdir: Path, plan_name: str, rig: Path | None, seed: int, pdf: bool,
 
 
 def _write_report(source: Path, out: Path, pdf: Path | None, rig: Path | None,
-                  progress_callback) -> list[Path]:
+                  progress_callback, targets=(None, None)) -> list[Path]:
     from analysis import report as reporting
 
     if out.suffix.lower() not in (".html", ".htm"):
@@ -140,6 +146,9 @@ def _write_report(source: Path, out: Path, pdf: Path | None, rig: Path | None,
         raise ConfigError(f"{source}: no such file")
     with progress_callback("gather") as callback:
         inputs = reporting.gather(source, rig=rig, progress=callback)
+    if any(t is not None for t in targets):
+        reporting.add_recommendations(inputs, target_stiffness_N_per_m=targets[0],
+                                      target_vibration_percent=targets[1])
     with progress_callback("report") as callback:
         built = reporting.build_report(inputs, progress=callback)
     written = []

@@ -34,7 +34,7 @@ Constructor keywords. :func:`daq.sources.open_source` passes keyword arguments t
   apply), ``config_file`` (str | None, python-can's config file, or ``CAN_CONFIG``),
   ``bus_options`` (dict[str, str], from ``--bus-option KEY=VALUE``), ``rig_path`` (str | None: the
   rig description whose DBC file decodes the frames).
-- ``nidaqmx``: ``rig_path`` (the rig TOML with its ``[nidaqmx]`` table), ``device`` (str | None).
+- ``nidaqmx``: ``config_path`` (the DAQ configuration TOML, see ``daq.sources.nidaqmx``).
 - ``replay``: ``path`` (the session file), ``realtime`` (bool: original timing or as fast as
   possible).
 

@@ -7,7 +7,7 @@ import re
 import numpy as np
 import pytest
 import report_fixtures as rf
-from report_fixtures import ParsedReport
+from report_fixtures import ParsedReport, assert_complete, parse_report
 
 from analysis import fit, report
 from analysis.datasets import paper_figures
@@ -166,3 +166,22 @@ def test_pdf_has_the_same_content(full) -> None:
     assert data[:5] == b"%PDF-"
     pages = len(re.findall(rb"/Type\s*/Page[^s]", data))
     assert pages >= len(built.figures) + 2
+
+
+def test_a_session_without_a_rig_description_reports_without_a_fit(tmp_path) -> None:
+    from analysis_sessions import ImpactSpec, VibrationSpec, write_session
+
+    session = tmp_path / "hand.h5"
+    runs = []
+    for t, k in ((20.0, 6.67e6), (40.0, 7.07e6)):
+        runs += [ImpactSpec(t, k), VibrationSpec(t, 5000.0, 1e-6 * (1 - (t - 20) / 40), 0.5,
+                                                 duration_s=1.0)]
+    write_session(session, runs)
+    inputs = report.gather(session)
+    assert inputs.comparison is None and inputs.session.exit_status == "success"
+    assert any("rig description not usable" in w for w in inputs.warnings)
+    assert set(inputs.impact) == {"run-0001", "run-0003"}
+    assert inputs.impact["run-0001"].verdicts == ["accepted"] * 6
+    parsed = parse_report(report.render_html(report.build_report(inputs)))
+    assert_complete(parsed)
+    assert "no model fit" in " ".join(parsed.text)

@@ -182,3 +182,38 @@ def test_speed_ramps_and_runs_check_the_state():
     r.set_speed(0.0)
     with pytest.raises(ConfigError, match="standstill"):
         r.vibration_run(1.0)
+
+
+def test_impact_frf_is_the_rotor_receptance():
+    """The whole hammer chain (pulses, exact modal response, anti-alias, sensors): the measured
+    H1 equals the FE rotor's receptance, and the housing accelerance its bearing-point one."""
+    r = Rig.from_file(None, seed=31)
+    run = r.impact_run(6, 0.5)
+    blocks = list(run.blocks(1 << 15))
+    force = _concat(blocks, "force")
+    n = int(0.4 * FS)
+    limit = 5.0 / 2.25e-3
+    sff = 0.0
+    sfx = {"disp_nose_x": 0.0, "acc_front": 0.0}
+    for hit in run.hits:
+        a = int(hit.t_s * FS) - int(0.01 * FS)
+        f = force[a:a + n]
+        if f.max() >= 0.999 * limit:
+            continue
+        F = np.fft.rfft(f)
+        sff = sff + np.abs(F) ** 2
+        for name, acc in list(sfx.items()):
+            sfx[name] = acc + np.conj(F) * np.fft.rfft(_concat(blocks, name)[a:a + n])
+    freqs = np.fft.rfftfreq(n, 1 / FS)
+    # where the response stands well above the probe's 0.05 um noise (modes at 799, 1247 Hz)
+    band = (freqs >= 50) & (freqs <= 1100)
+    expected = run.rotor.receptance(freqs[band], 0.3, 0.3)
+    measured = (sfx["disp_nose_x"] / sff)[band]
+    np.testing.assert_allclose(np.abs(measured), np.abs(expected), rtol=0.03)
+    k_b = run.condition.radial_stiffness_N_per_m
+    ratio = k_b / (k_b + 4.0e8)
+    band = (freqs >= 200) & (freqs <= 1100)   # accelerance grows as w^2: above the noise
+    w = 2 * np.pi * freqs[band]
+    expected_acc = -(w**2) * ratio * run.rotor.receptance(freqs[band], 0.3, 0.19)
+    measured_acc = (sfx["acc_front"] / sff)[band]
+    np.testing.assert_allclose(np.abs(measured_acc), np.abs(expected_acc), rtol=0.05)

@@ -260,3 +260,24 @@ def test_slow_writer_in_a_real_process(tmp_path):
             lost = gaps[gaps.channel == name]
             inside = ~lost.note.str.contains("at the end of the run")
             assert lost.value[inside].sum() == np.isnan(sig[:]).sum()
+
+
+def test_a_full_disk_mid_session_is_one_line_and_a_valid_file(plan, tmp_path):
+    """The file-size limit (RLIMIT_FSIZE) stands in for a full disk: the store stops before the
+    last bytes are gone, the session closes with "fail", the command says so in one line."""
+    import resource
+
+    def small_disk() -> None:
+        signal.signal(signal.SIGXFSZ, signal.SIG_IGN)
+        resource.setrlimit(resource.RLIMIT_FSIZE, (8_800_000, 8_800_000))
+
+    out = tmp_path / "full.h5"
+    done = subprocess.run(RIG + ["acquire", "--plan", str(plan), "--out", str(out), "--quiet",
+                                 "--min-free-mb", "0"], preexec_fn=small_disk,
+                          capture_output=True, text=True, timeout=120, check=False)
+    assert done.returncode == 2
+    lines = done.stderr.strip().splitlines()
+    assert len(lines) == 1 and lines[0].startswith("error: ") and "disk full" in lines[0]
+    assert validate(out) == []
+    with open_session(out) as s:
+        assert s.attrs["exit_status"] == "fail" and "disk full" in s.attrs["reason"]

@@ -270,6 +270,8 @@ def _report(summary) -> int:
     from rigsim.errors import RigError
 
     if summary.exit_status == "fail":
+        if "everything committed is readable" in summary.reason:  # the store said it already
+            raise RigError(summary.reason)
         raise RigError(f"{summary.reason} ({summary.path} closed with exit status 'fail'; "
                        "everything committed is readable)")
     line = (f"{summary.path}: {len(summary.run_ids)} run(s), {summary.samples_written} samples, "

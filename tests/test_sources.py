@@ -85,6 +85,14 @@ def test_sim_session_matches_the_rigs_truth_and_is_reproducible(tmp_path: Path) 
                 np.testing.assert_array_equal(ra.signals[name][:], rb.signals[name][:])
         hits = impact.events()
         assert (hits.kind == "hit").sum() == 2
+    replay = ReplaySource(paths[0])  # played back with its own plan: the truth comes along
+    copy = tmp_path / "c.h5"
+    assert Recorder([replay], copy).record_plan(replay.recorded_plan()).exit_status == "success"
+    with open_session(paths[0]) as a, open_session(copy) as c:
+        assert [a.truth(r) for r in a.run_ids] == [c.truth(r) for r in c.run_ids]
+        for ra, rc in zip(a.runs, c.runs):
+            for name in ra.signals:
+                np.testing.assert_array_equal(ra.signals[name][:], rc.signals[name][:])
 
 
 def test_sim_source_rejects_bad_rig_files(tmp_path: Path) -> None:

@@ -530,7 +530,8 @@ class Recorder:
         name = getattr(source, "name", type(source).__name__)
         while not self._readers_stop.is_set():
             seq = next(self._seq)
-            self._inflight[index] = seq
+            # what this reader still holds is as old as its oldest read: commands wait for it
+            self._inflight[index] = pending[0].seq if pending else seq
             try:
                 output = source.read(timeout_s=0.05)
             except RigError as exc:
@@ -563,7 +564,7 @@ class Recorder:
                 else:
                     pending = [item]
             self._note_depth(q.qsize())
-            self._inflight[index] = None
+            self._inflight[index] = pending[0].seq if pending else None
             self._wake.set()
         if pending:  # the end: there is time to wait for room now
             self._inflight[index] = pending[0].seq

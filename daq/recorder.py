@@ -590,6 +590,7 @@ class Recorder:
         self._signal_state = {n: _Channel(c) for n, c in self._channels.items()
                               if c.kind == SIGNAL}
         self._series_latest: dict[str, float] = {}
+        self._series_last_t: dict[str, float] = {}
         self._bearing = BearingTemperature([n for n, c in self._channels.items()
                                             if c.role == "bearing_temperature"])
         self._soak_tracker: SoakTracker | None = None
@@ -820,15 +821,30 @@ class Recorder:
         v = np.asarray(value, dtype=np.float64)
         if t.size == 0:
             return
+        # /series times never go back: readings out of order (a source's clock that jumped)
+        # are left out and said so, instead of failing the session
+        last = self._series_last_t.get(name, -math.inf)
+        running_max = np.maximum.accumulate(np.concatenate(([last], t)))[:-1]
+        keep = np.isfinite(t) & (t >= running_max)
+        if not keep.all():
+            bad = int((~keep).sum())
+            self._writer.append_event(self._data_clock_s, "marker", channel=name, value=bad,
+                                      note=f"{bad} readings out of time order left out")
+            t, v = t[keep], v[keep]
+            if t.size == 0:
+                return
         self._writer.append_series(name, t, v)
+        self._series_last_t[name] = float(t[-1])
         self._series_latest[name] = float(v[-1])
         self._data_clock_s = max(self._data_clock_s, float(t[-1]))
         tb, Tb = self._bearing.update(name, t, v)
-        if self._soak_tracker is not None:
+        state = self._run
+        if self._soak_tracker is not None and state is not None and state.request.kind == "soak":
             if tb.size:
                 self._soak_tracker.update(tb, Tb)
             self._soak_tracker.tick(self._data_clock_s)
-            self._wake_main = self._soak_tracker.done or self._soak_tracker.timed_out
+            if self._soak_tracker.done or self._soak_tracker.timed_out:
+                self._wake_main = True
 
     def _w_source_event(self, event: SourceEvent) -> None:
         state = self._run

@@ -333,3 +333,21 @@ def test_a_source_of_slow_channels_only_records_series_and_marks_the_window(tmp_
         assert markers.t_s.iloc[1] - markers.t_s.iloc[0] >= 0.5
         t, v = s.series_arrays("temp_front")
         assert len(t) >= 5 and t[-1] >= markers.t_s.iloc[0] + 0.45
+
+
+def test_slow_readings_out_of_time_order_are_left_out_not_fatal(tmp_path: Path) -> None:
+    class JumpingClock(SlowSource):
+        reads = 0
+
+        def now_s(self):  # the clock jumps back 10 s at the fourth read
+            JumpingClock.reads += 1
+            return super().now_s() - (10.0 if JumpingClock.reads == 4 else 0.0)
+
+    summary = Recorder([JumpingClock()], tmp_path / "jump.h5").record_free(0.4)
+    assert summary.exit_status == "success", summary.reason
+    with open_session(tmp_path / "jump.h5") as s:
+        t, _ = s.series_arrays("temp_front")
+        assert np.all(np.diff(t) >= 0)
+        markers = s.events()
+        notes = markers[markers.channel == "temp_front"].note
+        assert list(notes) == ["1 readings out of time order left out"]

@@ -151,6 +151,14 @@ class SeriesSpec:
 # Writing
 # =============================================================================================
 
+
+def _truth_value(value):
+    """A truth attribute as Python: scalars as float, arrays as lists, text as str."""
+    if isinstance(value, (bytes, str)):
+        return value.decode() if isinstance(value, bytes) else value
+    array = np.asarray(value)
+    return float(array) if array.ndim == 0 else array.tolist()
+
 class SessionWriter:
     """Writes one session file. Create it with :meth:`SessionWriter.create`.
 
@@ -888,12 +896,16 @@ class Session:
             return _as_str(self._h5()["can"]["frames"].attrs.get("dbc"))
         return None
 
-    def truth(self, run_id: str) -> dict[str, float] | None:
-        """``/truth/runs/<run_id>`` (simulated sessions; for tests, never for analysis)."""
+    def truth(self, run_id: str) -> dict[str, float | list | str] | None:
+        """``/truth/runs/<run_id>`` (simulated sessions; for tests, never for analysis).
+
+        SCHEMA 1.8's attributes are scalars (floats here); the simulator may add array-valued
+        ones (e.g. the indices of its double hits), returned as lists.
+        """
         path = f"truth/runs/{run_id}"
         if path not in self._h5():
             return None
-        return {k: float(v) for k, v in self._h5()[path].attrs.items()}
+        return {k: _truth_value(v) for k, v in self._h5()[path].attrs.items()}
 
     def _series_group(self, name: str) -> h5py.Group:
         if "series" not in self._h5() or name not in self._h5()["series"]:

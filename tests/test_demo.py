@@ -83,7 +83,8 @@ def test_demo_report_is_complete(demo) -> None:
     captions = [t["caption"] for t in parsed.tables]
     for wanted in ("Session", "Rig", "Stiffness estimates of every impact run",
                    "Competing explanations of the stiffness trend, best first (AICc)",
-                   "Paper against this session", "Bearing model table (one bearing; SCHEMA section 3)",
+                   "Paper against this session",
+                   "Bearing model table (one bearing; SCHEMA section 3)",
                    "Vibration change between temperatures (rig analyze)"):
         assert wanted in captions
     # hits and FRF per impact run, the trend and its residuals, the vibration trends, spectra per

@@ -107,9 +107,9 @@ def test_points_from_a_result_take_their_intervals_and_skip_nulls() -> None:
     good[1]["static_stiffness_ci95_N_per_m"] = None
     patched = fit.StiffnessData.from_result(result)
     assert patched.sigma_N_per_m[1] == pytest.approx(np.median(np.delete(patched.sigma_N_per_m, 1)))
+    empty = fit.StiffnessData((), np.zeros(0), np.zeros(0), np.zeros(0))
     with pytest.raises(AnalysisError, match="nothing to fit"):
-        fit.fit_explanation(fit.linear_explanation(data), fit.StiffnessData((), np.zeros(0),
-                                                                            np.zeros(0), np.zeros(0)))
+        fit.fit_explanation(fit.linear_explanation(data), empty)
 
 
 # ---- the physical prediction ------------------------------------------------------------------
@@ -186,8 +186,7 @@ def test_temperature_for_a_vibration_target_brackets_it_between_measured_points(
     answers = fit.temperature_for_vibration_change(result, -40.0, speed_rpm=5000.0)
     assert len(answers) == 1 and answers[0].reachable
     # RMS falls as 0.35 + 0.65 exp(-(T-20)/7): -33.2 % at 25 C, -49.4 % at 30 C
-    fall = lambda t: 0.35 + 0.65 * np.exp(-(t - 20.0) / 7.0)
-    c25, c30 = 100 * (fall(25.0) - 1), 100 * (fall(30.0) - 1)
+    c25, c30 = (100 * (0.65 * np.exp(-(t - 20.0) / 7.0) - 0.65) for t in (25.0, 30.0))
     expected = 25.0 + 5.0 * (-40.0 - c25) / (c30 - c25)
     assert answers[0].temperature_C == pytest.approx(expected, abs=0.1)
     assert answers[0].ci95_C == pytest.approx((25.0, 30.0), abs=0.1)

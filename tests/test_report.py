@@ -113,10 +113,14 @@ def test_the_paper_is_set_beside_the_session(full) -> None:
     assert float(slope_row[col["value"]]) == pytest.approx(slope, rel=1e-3)
     assert float(slope_row[col["difference"]]) == pytest.approx(slope - 2.0e4, rel=1e-2)
     assert slope_row[col["agreement"]] == "agrees (within the 95 % interval)"
-    assert "5.1" in slope_row[col["where in the paper"]] and "Fig. 9" in slope_row[col["where in the paper"]]
-    rms = [r for r in table["rows"] if r[col["quantity"]] == published["rms_change_5000rpm"].quantity]
-    assert len(rms) == 2    # beside both measured signals at 5000 rpm
-    fe = [r for r in table["rows"] if r[col["quantity"]] == published["fe_vs_theory_inner"].quantity]
+    where = slope_row[col["where in the paper"]]
+    assert "5.1" in where and "Fig. 9" in where
+
+    def rows_of(key: str) -> list[list[str]]:
+        return [r for r in table["rows"] if r[col["quantity"]] == published[key].quantity]
+
+    assert len(rows_of("rms_change_5000rpm")) == 2    # beside both measured signals at 5000 rpm
+    fe = rows_of("fe_vs_theory_inner")
     assert fe[0][col["agreement"]] == "reference only" and fe[0][col["value"]] == report.DASH
 
 

@@ -734,8 +734,9 @@ class Recorder:
                 range_max_N=hammer[0].range_max)
             state.hammer = hammer[0].name
         self._run = state
-        if not request.record_signals:
-            # a soak only logs the slow channels: its signals are declared and stay empty
+        if not request.record_signals or not signals:
+            # a soak only logs the slow channels: its signals are declared and stay empty (and
+            # with no signal channel at all there is nothing to wait for)
             self._create_run(state)
 
     def _w_end_run(self, exit_status: str, reason: str) -> None:
@@ -901,12 +902,12 @@ class Recorder:
         specs = [_signal_spec(c) for c in state.signals.values()]
         if not specs:  # a source with slow channels only: the run is two markers in /events
             state.writer = _SessionLevelRun(self._writer, request, state.t_start_s)
-            return
-        state.writer = self._writer.begin_run(
-            request.kind, specs, t_start_s=state.t_start_s, t_first_s=dict(state.t_first_s),
-            step=request.step, setpoint_temperature_C=request.setpoint_temperature_C,
-            speed_rpm=request.speed_rpm, preload_N=state.preload_N, label=state.label)
-        state.run_id = state.writer.run_id
+        else:
+            state.writer = self._writer.begin_run(
+                request.kind, specs, t_start_s=state.t_start_s, t_first_s=dict(state.t_first_s),
+                step=request.step, setpoint_temperature_C=request.setpoint_temperature_C,
+                speed_rpm=request.speed_rpm, preload_N=state.preload_N, label=state.label)
+            state.run_id = state.writer.run_id
         for event in state.held_events:
             self._w_source_event(event)
         state.held_events = []

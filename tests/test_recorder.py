@@ -14,6 +14,7 @@ from acq_fakes import FS, PULSE_S, ProducingSource, SlowSource, StreamingSource,
 from daq.monitor import HitDetector, SoakTracker
 from daq.plan import Soak, parse_plan
 from daq.recorder import Recorder
+from daq.sources.base import SourceEvent
 from daq.store import FLAG_CLIPPED, FLAG_GAP_BEFORE, DiskFullError, open_session, validate
 from rigsim.errors import ConfigError
 
@@ -324,14 +325,21 @@ setpoint_C = 30.0
 
 
 def test_a_source_of_slow_channels_only_records_series_and_marks_the_window(tmp_path: Path):
-    summary = Recorder([SlowSource()], tmp_path / "slow-only.h5").record_free(0.5)
+    class Noisy(SlowSource):  # a bus that reports an error frame now and then
+        def read(self, timeout_s=0.1):
+            out = super().read(timeout_s)
+            out.events.append(SourceEvent(self.now_s(), "bus_error", note="error frame"))
+            return out
+
+    summary = Recorder([Noisy()], tmp_path / "slow-only.h5").record_free(0.5)
     assert summary.exit_status == "success" and summary.run_ids == []
     with open_session(tmp_path / "slow-only.h5") as s:
         assert s.run_ids == []  # the store makes no run without a signal
-        markers = s.events()
-        assert list(markers.kind) == ["marker", "marker"]
-        assert markers.t_s.iloc[1] - markers.t_s.iloc[0] >= 0.5
-        t, v = s.series_arrays("temp_front")
+        events = s.events()
+        markers = events[events.kind == "marker"]
+        assert len(markers) == 2 and markers.t_s.iloc[1] - markers.t_s.iloc[0] >= 0.5
+        assert (events.kind == "bus_error").sum() >= 5  # the source's events are all written
+        t, _ = s.series_arrays("temp_front")
         assert len(t) >= 5 and t[-1] >= markers.t_s.iloc[0] + 0.45
 
 

@@ -89,6 +89,9 @@ class BearingModelView:
     figure: object | None = None                # matplotlib Figure
     records: list[dict] = field(default_factory=list)   # SCHEMA section 3 rows
     warnings: list[str] = field(default_factory=list)
+    rig_caption: str = ""                       # the rig's own preload arrangement at standstill
+    rig_figure: object | None = None
+    rig_records: list[dict] = field(default_factory=list)
 
 
 @dataclass
@@ -599,6 +602,15 @@ def _bearing_model_section(inputs: ReportInputs) -> Section:
             "Bearing model table (one bearing; SCHEMA section 3)", [c[1] for c in MODEL_COLUMNS],
             [[str(r.get(key, DASH)) if digits == 0 else fmt(r.get(key), digits)
               for key, _, digits in MODEL_COLUMNS] for r in view.records]))
+    if view.rig_caption:
+        section.blocks.append(view.rig_caption)
+        if view.rig_figure is not None:
+            section.blocks.append(ReportFigure(view.rig_caption, view.rig_figure))
+        section.blocks.append(Table(
+            "The rig's bearing state at standstill (one bearing): what each impact run meets",
+            [c[1] for c in MODEL_COLUMNS],
+            [[str(r.get(key, DASH)) if digits == 0 else fmt(r.get(key), digits)
+              for key, _, digits in MODEL_COLUMNS] for r in view.rig_records]))
     if view.warnings:
         section.blocks.append(Notice(view.warnings))
     return section
@@ -1045,6 +1057,29 @@ def bearing_model_view(bearing: str, preload_N: float, speeds_rpm: Sequence[floa
     return BearingModelView(caption, figure, shown, warnings)
 
 
+def _add_rig_state(view: BearingModelView, model, result: dict) -> None:
+    """The bearing state of the rig's own preload arrangement (mode, interference) at standstill
+    over the session's temperatures: the state behind each impact run's stiffness."""
+    from analysis.fit import bearing_states
+
+    temps = [r["temperature_C"] for r in result.get("runs", [])
+             if r.get("temperature_C") is not None]
+    top = max(temps) if temps else model.reference_temperature_C + 40.0
+    grid = np.linspace(model.reference_temperature_C, max(top, model.reference_temperature_C + 1),
+                       9)
+    state = bearing_states(model, grid)
+    records = state.to_records()
+    if not np.all(state.converged):
+        view.warnings.append("rig bearing state: some temperatures did not converge (shown as —)")
+    view.rig_caption = (
+        f"The rig's own arrangement ({model.preload_mode} preload, {model.preload_N:g} N at "
+        f"{model.reference_temperature_C:g} °C, interference {model.interference_rate_m_per_K:.3g}"
+        " m/K as described) at standstill, from the reference temperature to the warmest run; "
+        "ΔT counts from the reference")
+    view.rig_figure = figs.bearing_model_figure(records, [0.0])
+    view.rig_records = records[::2]
+
+
 def gather(source: str | Path, *, rig: str | Path | None = None, session_result=None,
            progress: ProgressCallback | None = None) -> ReportInputs:
     """Everything the report needs from a session file or a result JSON (and a rig file).
@@ -1123,6 +1158,8 @@ def gather(source: str | Path, *, rig: str | Path | None = None, session_result=
                       if r.get("kind") == "vibration"]
             preload = model.preload_N if model is not None else 300.0
             view = bearing_model_view(bearing, preload, speeds or [0.0])
+            if model is not None:
+                _add_rig_state(view, model, result)
         except RigError as exc:
             warnings.append(f"bearing model not available for {bearing!r}: {exc}")
     else:

@@ -85,11 +85,12 @@ def test_demo_report_is_complete(demo) -> None:
                    "Competing explanations of the stiffness trend, best first (AICc)",
                    "Paper against this session",
                    "Bearing model table (one bearing; SCHEMA section 3)",
+                   "The rig's bearing state at standstill (one bearing): what each impact run meets",
                    "Vibration change between temperatures (rig analyze)"):
         assert wanted in captions
     # hits and FRF per impact run, the trend and its residuals, the vibration trends, spectra per
-    # speed, the bearing model, the paper comparison
-    assert len(parsed.images) == 3 * 2 + 2 + 1 + 2 + 1 + 1
+    # speed, the bearing model at the session's preload and the rig's own arrangement, the paper
+    assert len(parsed.images) == 3 * 2 + 2 + 1 + 2 + 2 + 1
     visible = " ".join(parsed.text)
     assert "Verdict: the data" in visible
     session = next(t for t in parsed.tables if t["caption"] == "Session")

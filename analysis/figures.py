@@ -72,7 +72,9 @@ def frf_figure(frequencies_Hz: np.ndarray, receptance_m_per_N: np.ndarray, coher
     figure, axes = _figure(5.4, 3, 1, sharex=True, height_ratios=[2.2, 1.2, 1.0])
     f = np.asarray(frequencies_Hz)
     h = np.asarray(receptance_m_per_N)
-    keep = f > 0
+    # up to 1.5 times the analysis band: beyond it the hammer puts in little force
+    top = 1.5 * band_Hz[1] if band_Hz is not None else float(np.max(f))
+    keep = (f > 0) & (f <= top)
     mag, phase, coh = axes[0, 0], axes[1, 0], axes[2, 0]
     mag.semilogy(f[keep], np.abs(h[keep]) * 1e6, color="#08519c", lw=1.0, label="|H| receptance")
     if static_stiffness_N_per_m:

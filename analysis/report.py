@@ -653,6 +653,12 @@ def paper_rows(inputs: ReportInputs, paper: dict[str, PaperFigure]) -> list[Pape
             for c in matches:
                 span = f"{fmt(c.get('from_C'), 3)} → {fmt(c.get('to_C'), 3)} °C"
                 rows.append(_row(figure, f"{c.get('signal')} ({span})", c.get(key), None))
+        elif compare == "model_stiffness":
+            # the paper's stiffness equation is the axial K_a; the radial is shown beside it
+            rows.append(_row(figure, "this project's bearing model, axial stiffness",
+                             inputs.paper_model.get(compare), None))
+            rows.append(_row(figure, "this project's bearing model, radial stiffness",
+                             inputs.paper_model.get("model_stiffness_radial"), None))
         elif compare.startswith("model_"):
             value = inputs.paper_model.get(compare)
             rows.append(_row(figure, "this project's bearing model, same conditions", value, None))
@@ -733,7 +739,8 @@ def _paper_section(inputs: ReportInputs, paper: dict[str, PaperFigure]) -> Secti
 
 def _short_label(row: PaperRow) -> str:
     source = row.label.split(" (")[0] if row.figure.compare in ("rms_change", "p2p_change") else (
-        "model" if row.figure.compare.startswith("model_") else "measured")
+        row.label.replace("this project's bearing ", "") if row.figure.compare.startswith("model_")
+        else "measured")
     return f"{row.figure.key} · {source}"
 
 

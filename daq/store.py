@@ -785,7 +785,7 @@ class Session:
         status = self.attrs.get("exit_status")
         if status is None:
             warnings.append("session has no exit_status: the recorder died (or is still "
-                            "recording)")
+                            "recording); `rig repair` marks a dead recording 'fail'")
         elif status != "success":
             warnings.append(f"session ended with exit_status {status!r}: "
                             f"{self.attrs.get('reason', '')}")

@@ -183,9 +183,11 @@ def test_a_server_restart_is_survived_with_a_gap(tmp_path):
     kinds = [e.kind for e in after["events"]]
     assert "bus_error" in kinds and "marker" in kinds  # silence noticed, bus reopened
     assert kinds.index("bus_error") < kinds.index("marker") < kinds.index("gap")
-    last_before = max(before["series"]["heater_power"][0])
-    first_after = min(after["series"]["heater_power"][0])
-    outage_frames = round((first_after - last_before) / 0.1) - 1
+    # the outage is the longest silence in the whole record: frames of the first server may
+    # still arrive after it stopped, so "after" does not begin where the outage does
+    heard = np.sort(np.concatenate([before["series"]["heater_power"][0],
+                                    after["series"]["heater_power"][0]]))
+    outage_frames = round(np.max(np.diff(heard)) / 0.1) - 1
     gaps = [e for e in after["events"] if e.kind == "gap"]
     assert {e.channel for e in gaps} == {"RIG_BEARING_TEMP", "RIG_AMBIENT", "RIG_SPINDLE",
                                          "RIG_HEATER"}
@@ -297,8 +299,6 @@ def test_acquire_records_the_values_and_frames_the_server_sent(acquired):
     assert frames["arbitration_id"][frames["is_error"] == 1].tolist() == [0x40, 0x100]
 
 
-@pytest.mark.xfail(reason="daq/recorder.py holds the events of a source without signal "
-                          "channels (CAN) in held_events and never writes them", strict=False)
 def test_acquire_writes_the_gap_and_bus_error_events(acquired):
     from daq.store import open_session
 

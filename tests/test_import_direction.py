@@ -41,9 +41,7 @@ def _violations(package: str, path: Path) -> list[str]:
         if top not in PACKAGES or top == package:
             continue
         where = f"{rel}:{lineno} imports {name}"
-        if top == "rig":
-            bad.append(where)
-        elif package == "rigsim":
+        if top == "rig" or package == "rigsim":
             bad.append(where)
         elif package == "daq":
             if top == "analysis":

@@ -419,8 +419,12 @@ class RunSim(ABC):
 
     # the frame machinery ---------------------------------------------------------------------
     def _noise(self, channel: int, stream: int, frame: int, n: int = FRAME) -> np.ndarray:
-        rng = np.random.default_rng([self._rig.seed, self.run_index, channel, stream, frame])
-        return rng.standard_normal(n)
+        # SFC64 (Vigna's small fast chaotic generator, 2**64 period per stream, BigCrush clean)
+        # behind numpy's ziggurat draws normals about 10-30 % faster than the default PCG64;
+        # every (seed, run, channel, stream, frame) key gets its own SeedSequence-seeded
+        # stream, so streams stay independent and frames reproducible in any order.
+        key = np.random.SeedSequence([self._rig.seed, self.run_index, channel, stream, frame])
+        return np.random.Generator(np.random.SFC64(key)).standard_normal(n)
 
     @abstractmethod
     def _clean_frame(self, frame: int, start: int, stop: int, state: dict) -> dict[str, np.ndarray]:
@@ -522,7 +526,7 @@ class _Stats:
                 continue
             # plain reductions (no BLAS call: its threads contend on a shared machine)
             self.s1[k] += float(np.add.reduce(x))
-            self.s2[k] += float(np.add.reduce(x * x))
+            self.s2[k] += float(np.einsum("i,i", x, x))      # no temporary x * x
             self.lo[k] = min(self.lo[k], float(np.minimum.reduce(x)))
             self.hi[k] = max(self.hi[k], float(np.maximum.reduce(x)))
         self.n += len(next(iter(clean.values())))
@@ -724,7 +728,9 @@ class _VibrationRun(RunSim):
             rms = {"nose_displacement": run.background_displacement_rms_m}.get(
                 c.measures, run.background_acceleration_rms_m_per_s2
                 if c.measures.endswith("acceleration") else 0.0)
-            self._background[c.name] = (sos, rms / gain) if rms > 0 else None
+            # as (b, a) with the rms folded into b: lfilter costs about half of sosfilt
+            self._background[c.name] = ((sos[0, :3] * (rms / gain), sos[0, 3:])
+                                        if rms > 0 else None)
         self._cycles_per_sample = (self.speed_rpm / 60.0) / fs
         names = [c.name for c in d.channels]
         # lines: per frequency, the phasor over one frame and every channel's amplitude
@@ -798,13 +804,12 @@ class _VibrationRun(RunSim):
                     x -= tmp
             bg = self._background[c.name]
             if bg is not None:
-                sos, scale = bg
+                b_bg, a_bg = bg
                 zi = state.get(("bg", ci))
                 if zi is None:
-                    zi = np.zeros((sos.shape[0], 2))
+                    zi = np.zeros(2)
                 white = self._noise(ci, _STREAM_BACKGROUND, frame)[:m]
-                y, state[("bg", ci)] = _signal.sosfilt(sos, white, zi=zi)
-                y *= scale
+                y, state[("bg", ci)] = _signal.lfilter(b_bg, a_bg, white, zi=zi)
                 x += y
             data[c.name] = x
         return data

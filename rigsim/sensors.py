@@ -162,6 +162,8 @@ class Channel:
         self._limits_V = limits_V(self.sensor, self.adc)
         self._sos = (highpass_sos(self.sensor.highpass_Hz, self.sample_rate_Hz)
                      if self.sensor.highpass_Hz > 0 else None)
+        # the same first-order section as (b, a): lfilter runs it at about half sosfilt's cost
+        self._ba = None if self._sos is None else (self._sos[0, :2], self._sos[0, 3:5])
 
     @property
     def range(self) -> tuple[float, float]:
@@ -175,29 +177,33 @@ class Channel:
         self._settled_dc = settled_dc
 
     def measure(self, quantity: np.ndarray, noise: np.ndarray | None = None) -> np.ndarray:
-        """Engineering units in, engineering units out, through the whole chain of the module."""
+        """Engineering units in, engineering units out, through the whole chain of the module.
+
+        The chain runs in ADC codes (volts / LSB): the sensitivity, the noise scale and the LSB
+        are folded into one factor each, and the AC coupling, being linear, sees the same signal
+        scaled; the samples then sit on the 24-bit grid in volts, clipped at the range.
+        """
         s = self.sensor.sensitivity_V_per_unit
-        volts = np.array(quantity, dtype=float)           # a copy: the input is left alone
+        lsb = self.adc.lsb_V
+        to_codes = s / lsb
+        codes = np.multiply(quantity, to_codes, dtype=float)      # a new array: input left alone
         if noise is not None and self.sensor.noise_rms > 0:
-            volts += self.sensor.noise_rms * np.asarray(noise, dtype=float)
-        volts *= s
-        if self._sos is not None:
-            if self._zi is None and len(volts):
+            codes += np.multiply(noise, self.sensor.noise_rms * to_codes, dtype=float)
+        if self._ba is not None and len(codes):
+            b, a = self._ba
+            if self._zi is None:
                 # the coupling capacitor has settled on the signal's DC level: no start-up
                 # transient (the DC level the caller knows, else the first value)
                 dc = getattr(self, "_settled_dc", None)
-                dc_V = volts[0] if dc is None else dc * s
-                self._zi = _signal.sosfilt_zi(self._sos) * dc_V
-            if self._zi is not None:
-                volts, self._zi = _signal.sosfilt(self._sos, volts, zi=self._zi)
-        # quantise (mid-tread, in volts), clip at the range, back to engineering units
-        lsb = self.adc.lsb_V
-        np.divide(volts, lsb, out=volts)
-        np.round(volts, out=volts)
-        volts *= lsb
-        np.clip(volts, *self._limits_V, out=volts)
-        np.divide(volts, s, out=volts)
-        return volts
+                dc_codes = codes[0] if dc is None else dc * to_codes
+                self._zi = _signal.lfilter_zi(b, a) * dc_codes
+            codes, self._zi = _signal.lfilter(b, a, codes, zi=self._zi)
+        # quantise (mid-tread), back to volts, clip at the range, back to engineering units
+        np.round(codes, out=codes)
+        codes *= lsb
+        np.clip(codes, *self._limits_V, out=codes)
+        codes /= s
+        return codes
 
 
 def accelerometer(*, model: str = "PCB 352C33", sensitivity_V_per_g: float = 0.100,

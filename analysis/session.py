@@ -25,7 +25,7 @@ from __future__ import annotations
 import math
 import os
 from collections.abc import Callable, Sequence
-from concurrent.futures import ProcessPoolExecutor, as_completed
+from concurrent.futures import ProcessPoolExecutor, ThreadPoolExecutor, as_completed, wait
 from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any
@@ -342,6 +342,12 @@ def _analyze_impact(run, settings: AnalysisSettings, warnings: list[str]) -> Imp
     return out
 
 
+#: signals of a vibration run analysed at once, each in its own thread: h5py releases the GIL
+#: while it reads and numpy, BLAS and scipy.fft while they compute, so on two cores one signal's
+#: reading and transforms overlap another's (the metrics of a signal do not depend on it)
+VIBRATION_THREADS = 2
+
+
 def _analyze_vibration(run, settings: AnalysisSettings, warnings: list[str],
                        callback: Callback) -> dict[str, VibrationSignalResult]:
     from daq.store import FLAG_CLIPPED, FLAG_GAP_BEFORE, FLAG_OVERFLOW
@@ -349,34 +355,50 @@ def _analyze_vibration(run, settings: AnalysisSettings, warnings: list[str],
     signals = [s for s in run.signals.values() if s.role in ("displacement", "acceleration")]
     if not signals:
         warnings.append(f"{run.run_id}: vibration run without displacement or acceleration signals")
-    out = {}
-    total = sum(len(s) for s in signals) or 1
-    done = 0
-    for sig in signals:
-        n = len(sig)
-        flags = sig.flags_in(0, n) if n else 0
+        return {}
+    notes: dict[str, list[str]] = {}
+    for sig in signals:    # the commit log is read here, in this thread; the workers only read samples
+        notes[sig.name] = []
+        flags = sig.flags_in(0, len(sig)) if len(sig) else 0
         if flags & (FLAG_GAP_BEFORE | FLAG_OVERFLOW):
-            warnings.append(f"{run.run_id}/{sig.name}: samples were lost during the record "
-                            "(gap/overflow flags); metrics are over the samples kept")
+            notes[sig.name].append(f"{run.run_id}/{sig.name}: samples were lost during the record "
+                                   "(gap/overflow flags); metrics are over the samples kept")
         if flags & FLAG_CLIPPED:
-            warnings.append(f"{run.run_id}/{sig.name}: the recorder flagged clipped samples: "
-                            "peak-to-peak and RMS are lower bounds")
+            notes[sig.name].append(f"{run.run_id}/{sig.name}: the recorder flagged clipped samples: "
+                                   "peak-to-peak and RMS are lower bounds")
+    done = dict.fromkeys(notes, 0.0)     # samples analysed per signal, written by its worker
 
-        def progress(fraction: float, message: str, start=done, n=n, name=sig.name) -> None:
-            callback((start + fraction * n) / total, name)
+    def analyse(sig) -> SignalVibration | None:
+        n = len(sig)
+
+        def progress(fraction: float, message: str) -> None:
+            done[sig.name] = fraction * n
 
         try:
             metrics = vibration_metrics(
                 (x for _, x in sig.iter_chunks(settings.chunk_samples)), sig.sample_rate_Hz,
-                n_samples=n, quantity=sig.role, t_first_s=sig.t_first_s, speed_rpm=run.speed_rpm,
-                velocity_band_Hz=settings.velocity_band_Hz,
+                n_samples=len(sig), quantity=sig.role, t_first_s=sig.t_first_s,
+                speed_rpm=run.speed_rpm, velocity_band_Hz=settings.velocity_band_Hz,
                 zone_boundaries_m_per_s=settings.zone_boundaries_m_per_s, callback=progress)
-            warnings += [f"{run.run_id}/{sig.name}: {w}" for w in metrics.warnings]
+            notes[sig.name] += [f"{run.run_id}/{sig.name}: {w}" for w in metrics.warnings]
         except AnalysisError as exc:
             metrics = None
-            warnings.append(f"{run.run_id}/{sig.name}: {exc}")
+            notes[sig.name].append(f"{run.run_id}/{sig.name}: {exc}")
+        return metrics
+
+    total = sum(len(s) for s in signals) or 1
+    with ThreadPoolExecutor(max_workers=min(VIBRATION_THREADS, len(signals))) as pool:
+        futures = {sig.name: pool.submit(analyse, sig) for sig in signals}
+        pending = set(futures.values())
+        while pending:   # progress is reported from this thread only
+            _, pending = wait(pending, timeout=0.25)
+            busy = [name for name, f in futures.items() if not f.done()]
+            callback(sum(done.values()) / total, busy[0] if busy else "")
+    out = {}
+    for sig in signals:
+        metrics = futures[sig.name].result()
+        warnings += notes[sig.name]
         out[sig.name] = VibrationSignalResult(role=sig.role, unit=sig.unit, metrics=metrics)
-        done += n
     return out
 
 

@@ -24,13 +24,20 @@ References: P. D. Welch, IEEE Trans. Audio Electroacoust. 15 (1967) 70-73; ISO 2
 from __future__ import annotations
 
 import functools
-from collections.abc import Iterable
+from collections.abc import Iterable, Iterator
 from dataclasses import dataclass, field
 
 import numpy as np
 import scipy.fft
 
 from rigsim.errors import AnalysisError
+
+#: samples of a row: sums of a float32 record are taken over rows in single precision (error
+#: at most ~ROW eps32 = 8e-6 of the deviations' scale, typically 1e-7), then in float64
+ROW = 128
+#: samples of a block of the one pass: 0.5 MB float32, so that a block's stages share the CPU
+#: cache; blocks start at whole Welch steps of the record
+BLOCK = 1 << 17
 
 
 def _dot(a: np.ndarray, b: np.ndarray) -> float:
@@ -39,12 +46,45 @@ def _dot(a: np.ndarray, b: np.ndarray) -> float:
     return float(np.einsum("i,i->", a, b))
 
 
+def _working_dtype(x: np.ndarray) -> type:
+    """float32 records are processed in single precision (their sums in float64), others in float64."""
+    return np.float32 if x.dtype == np.float32 else np.float64
+
+
+def _row_products(d: np.ndarray, table: np.ndarray) -> np.ndarray:
+    """The whole rows of ``ROW`` samples of ``d`` times ``table`` (``ROW x k``, d's dtype):
+    ``(n_rows, k)``. One matrix product does the row sums and the 1x demodulation in one pass
+    (a BLAS product of this size runs single-threaded)."""
+    n_rows = d.size // ROW
+    return d[:n_rows * ROW].reshape(n_rows, ROW) @ table
+
+
+@functools.lru_cache(maxsize=8)
+def _ones_column(dtype: type) -> np.ndarray:
+    return np.ones((ROW, 1), dtype)
+
+
+def _sums(d: np.ndarray, row_sums: np.ndarray) -> tuple[float, float]:
+    """``(sum d, sum d^2)`` in float64 from the row sums of ``d`` (its whole rows) and the rest."""
+    whole = row_sums.size * ROW
+    rows = d[:whole].reshape(-1, ROW)
+    s1 = float(np.add.reduce(row_sums, dtype=np.float64))
+    s2 = float(np.add.reduce(np.einsum("ij,ij->i", rows, rows), dtype=np.float64))
+    if whole < d.size:
+        rest = d[whole:].astype(np.float64)
+        s1, s2 = s1 + float(rest.sum()), s2 + _dot(rest, rest)
+    return s1, s2
+
+
 @dataclass
 class RunningMoments:
-    """Count, mean, sum of squared deviations, minimum and maximum of a stream (float64).
+    """Count, mean, sum of squared deviations, minimum and maximum of a stream.
 
     Each chunk is taken relative to a reference (the stream's first sample), so that its sums
-    of ``d = x - reference`` carry no large offset, then merged by Chan's formula.
+    of ``d = x - reference`` carry no large offset, then merged by Chan's formula. A float32
+    record's ``d`` stays float32 -- the difference of two float32 numbers within a factor two
+    of each other is exact (Sterbenz), otherwise rounded to eps32 of ``d`` itself -- and its
+    sums run over rows of ``ROW`` samples in single precision, then in float64.
     """
 
     n: int = 0
@@ -54,24 +94,36 @@ class RunningMoments:
     maximum: float = -np.inf
     reference: float | None = None
 
-    def update(self, x: np.ndarray) -> np.ndarray:
-        """Merge a chunk (any float dtype); returns ``x - reference`` in float64 for reuse."""
-        if x.size == 0:
-            return np.zeros(0)
+    def deviations(self, x: np.ndarray) -> np.ndarray:
+        """``x - reference`` in the record's working precision (the first call sets the reference)."""
         if self.reference is None:
             self.reference = float(x[0])
-        d = np.subtract(x, self.reference, dtype=np.float64)
-        n_b = d.size
-        s1 = float(d.sum())
-        m2_b = max(_dot(d, d) - s1 * s1 / n_b, 0.0)
-        mean_b = self.reference + s1 / n_b
+        dtype = _working_dtype(x)
+        return np.subtract(x, dtype(self.reference), dtype=dtype)
+
+    def merge(self, n_b: int, sum_d: float, sum_d2: float, minimum: float, maximum: float) -> None:
+        """Merge a chunk of ``n_b`` samples from its sums of ``d`` and ``d^2``, minimum and maximum."""
+        if n_b == 0:
+            return
+        m2_b = max(sum_d2 - sum_d * sum_d / n_b, 0.0)
+        mean_b = self.reference + sum_d / n_b
         n = self.n + n_b
         delta = mean_b - self.mean
         self.mean += delta * n_b / n
         self.m2 += m2_b + delta * delta * self.n * n_b / n
         self.n = n
-        self.minimum = min(self.minimum, float(x.min()))
-        self.maximum = max(self.maximum, float(x.max()))
+        self.minimum = min(self.minimum, minimum)
+        self.maximum = max(self.maximum, maximum)
+
+    def update(self, x: np.ndarray) -> np.ndarray:
+        """Merge a chunk; returns ``x - reference`` (working precision) for reuse."""
+        x = np.asarray(x)
+        if x.size == 0:
+            return np.zeros(0)
+        d = self.deviations(x)
+        row_sums = _row_products(d, _ones_column(d.dtype))[:, 0]
+        self.merge(d.size, *_sums(d, row_sums), float(np.minimum.reduce(x)),
+                   float(np.maximum.reduce(x)))
         return d
 
     @property
@@ -89,9 +141,11 @@ class WelchAccumulator:
     chunk, with 50 % overlap or none.
 
     Speed without a change of result: a float32 record is transformed in single precision (the
-    power is summed in float64), and the per-segment mean is removed in the frequency domain --
-    ``FFT(w (x - m)) = FFT(w x) - m FFT(w)``, where the periodic Hann window's transform has two
-    nonzero bins of the one-sided spectrum -- from sums over half segments (one pass, not two).
+    power of groups of 8 segments is summed in single precision, then in float64), all segments
+    of a chunk in one 2-D transform, and the per-segment mean is removed in the frequency domain
+    -- ``FFT(w (x - m)) = FFT(w x) - m FFT(w)``, where the periodic Hann window's transform has
+    two nonzero bins of the one-sided spectrum -- from sums over steps (half segments or
+    segments), which a caller that has them already passes in (``piece_sums``).
     """
 
     def __init__(self, sample_rate_Hz: float, nperseg: int, overlap: float = 0.5) -> None:
@@ -106,33 +160,50 @@ class WelchAccumulator:
         window_spectrum = np.fft.rfft(self.window)
         significant = np.flatnonzero(np.abs(window_spectrum) > 1e-9 * abs(window_spectrum[0]))
         self._mean_spectrum = window_spectrum[:significant.max() + 1]
+        self._windows = {np.float64: self.window, np.float32: self.window.astype(np.float32)}
+        self._scratch = np.zeros((0, self.nperseg))
         self._tail = np.zeros(0)
+        self._tail_sums: np.ndarray | None = np.zeros(0)   # sums of the tail's steps, if known
         self._power = np.zeros(self.nperseg // 2 + 1)
         self.n_segments = 0
 
-    def update(self, x: np.ndarray) -> None:
+    def update(self, x: np.ndarray, piece_sums: np.ndarray | None = None) -> None:
+        """Add the next samples. ``piece_sums``: optional float64 sums of ``x`` over its whole
+        steps from ``x[0]`` (``x.size // step`` of them), saving a pass over the data."""
         x = np.asarray(x)
-        dtype = np.float32 if x.dtype == np.float32 else np.float64
+        dtype = _working_dtype(x)
         data = x.astype(dtype, copy=False) if self._tail.size == 0 else np.concatenate(
             (self._tail.astype(dtype, copy=False), x.astype(dtype, copy=False)))
         N, step = self.nperseg, self.step
         if data.size < N:
-            self._tail = data
+            self._tail, self._tail_sums = data.copy(), None
             return
         n_seg = (data.size - N) // step + 1
-        pieces = data[:(n_seg - 1) * step + N].reshape(-1, step).sum(axis=1, dtype=np.float64)
+        if (piece_sums is not None and self._tail_sums is not None
+                and self._tail.size == self._tail_sums.size * step):
+            sums = np.concatenate((self._tail_sums, piece_sums))
+        else:
+            sums = data[:data.size // step * step].reshape(-1, step).sum(axis=1, dtype=np.float64)
         if step == N:
-            seg_mean = pieces / N
+            seg_mean = sums[:n_seg] / N
             segments = data[:n_seg * N].reshape(n_seg, N)
         else:
-            seg_mean = (pieces[:-1] + pieces[1:]) / N
+            seg_mean = (sums[:n_seg] + sums[1:n_seg + 1]) / N
             segments = np.lib.stride_tricks.sliding_window_view(data, N)[::step][:n_seg]
-        spectra = scipy.fft.rfft(segments * self.window.astype(dtype), axis=1)
+        spectra = scipy.fft.rfft(np.multiply(segments, self._windows[dtype], out=self._buffer(n_seg, dtype)),
+                                 axis=1, overwrite_x=True)
         nb = self._mean_spectrum.size
         spectra[:, :nb] -= (seg_mean[:, None] * self._mean_spectrum).astype(spectra.dtype)
-        self._power += (spectra.real ** 2 + spectra.imag ** 2).sum(axis=0, dtype=np.float64)
+        self._power += _power_sum(spectra)
         self.n_segments += n_seg
         self._tail = data[n_seg * step:].copy()
+        self._tail_sums = sums[n_seg:] if self._tail.size == (sums.size - n_seg) * step else None
+
+    def _buffer(self, n_seg: int, dtype: type) -> np.ndarray:
+        """Scratch for the windowed segments, reused between chunks."""
+        if self._scratch.dtype != dtype or self._scratch.shape[0] < n_seg:
+            self._scratch = np.empty((n_seg, self.nperseg), dtype)
+        return self._scratch[:n_seg]
 
     def psd(self) -> tuple[np.ndarray, np.ndarray]:
         """``(frequencies_Hz, G)``, one-sided density in unit^2/Hz."""
@@ -145,16 +216,32 @@ class WelchAccumulator:
         return np.fft.rfftfreq(self.nperseg, 1.0 / self.sample_rate_Hz), G
 
 
+def _power_sum(spectra: np.ndarray) -> np.ndarray:
+    """``sum |spectra|^2`` over the rows, in float64: the real and imaginary parts as one real
+    array, squared and summed down groups of 8 rows in the spectra's precision (one pass)."""
+    parts = spectra.view(spectra.real.dtype).reshape(spectra.shape[0], -1)
+    total = np.zeros(spectra.shape[1])
+    for a in range(0, parts.shape[0], 8):
+        group = parts[a:a + 8]
+        squares = np.einsum("ij,ij->j", group, group).reshape(-1, 2)
+        total += squares[:, 0]
+        total += squares[:, 1]
+    return total
+
+
 def _hann(n: int) -> np.ndarray:
     """The periodic Hann window scipy.signal.welch uses."""
     return 0.5 - 0.5 * np.cos(2 * np.pi * np.arange(n) / n)
 
 
 class Demodulator:
-    """``sum x[n] exp(-j 2 pi f (t_first + n / fs))`` over a stream, in float64.
+    """``sum x[n] exp(-j 2 pi f (t_first + n / fs))`` over a stream, summed in float64.
 
-    The phasor of a chunk is the chunk's start phase (from the sample count, reduced modulo one
-    cycle) times a table of the within-chunk phases built once for the longest chunk seen.
+    A chunk is cut into rows of ``ROW`` samples: the row products with the within-row phasors
+    ``[cos, -sin](2 pi f k / fs)``, ``k < ROW`` (a table in the record's precision, see
+    :func:`_row_products`), times each row's start phasor, times the chunk's start phasor (from
+    the sample count, reduced modulo one cycle in float64); the samples past the last whole row
+    in float64.
     """
 
     def __init__(self, frequency_Hz: float, sample_rate_Hz: float, t_first_s: float) -> None:
@@ -163,18 +250,39 @@ class Demodulator:
         self.t_first_s = t_first_s
         self.total = 0j
         self.n = 0
-        self._table = np.zeros((2, 0))
 
-    def update(self, x: np.ndarray) -> None:
-        if self._table.shape[1] < x.size:
-            self._table = _phase_table(self.frequency_Hz, self.sample_rate_Hz, x.size)
+    def table(self, dtype: type) -> np.ndarray:
+        """``ROW x 2`` within-row phasors ``[cos, -sin]`` in ``dtype``."""
+        return np.ascontiguousarray(_phase_table(self.frequency_Hz, self.sample_rate_Hz, ROW).T,
+                                    dtype=dtype)
+
+    def update(self, x: np.ndarray, rows: np.ndarray | None = None) -> None:
+        """Add the next samples; ``rows``: ``_row_products(x, self.table(...))`` if the caller
+        has them already."""
+        x = np.asarray(x)
+        if rows is None:
+            work = x.astype(_working_dtype(x), copy=False)
+            rows = _row_products(work, self.table(work.dtype))
         f, fs = self.frequency_Hz, self.sample_rate_Hz
         cycles = (f * self.t_first_s + f * self.n / fs) % 1.0   # float64: 1e-9 cycle over days
-        start = np.exp(-2j * np.pi * cycles)
-        x = np.asarray(x, dtype=np.float64)
-        re, im = np.einsum("ij,j->i", self._table[:, :x.size], x)
-        self.total += complex(start * complex(re, im))
+        n_rows = rows.shape[0]
+        total = np.dot(_row_phasors(f, fs, n_rows),
+                       rows[:, 0].astype(np.float64) + 1j * rows[:, 1])
+        rest = np.asarray(x[n_rows * ROW:], dtype=np.float64)
+        if rest.size:
+            k = n_rows * ROW + np.arange(rest.size)
+            total += complex(np.dot(np.exp(-2j * np.pi * ((f * k / fs) % 1.0)), rest))
+        self.total += complex(np.exp(-2j * np.pi * cycles) * total)
         self.n += x.size
+
+
+@functools.lru_cache(maxsize=8)
+def _row_phasors(frequency_Hz: float, sample_rate_Hz: float, n_rows: int) -> np.ndarray:
+    """``exp(-j 2 pi f r ROW / fs)`` for ``r < n_rows``: the start phasors of the rows of a block."""
+    cycles = (frequency_Hz * ROW / sample_rate_Hz * np.arange(n_rows)) % 1.0
+    phasors = np.exp(-2j * np.pi * cycles)
+    phasors.flags.writeable = False
+    return phasors
 
 
 @functools.lru_cache(maxsize=4)
@@ -185,6 +293,35 @@ def _phase_table(frequency_Hz: float, sample_rate_Hz: float, n: int) -> np.ndarr
     table = np.stack((np.cos(phase), -np.sin(phase)))
     table.flags.writeable = False
     return table
+
+
+def _blocks(chunks: Iterable[np.ndarray], n: int) -> Iterator[np.ndarray]:
+    """The stream cut into blocks of exactly ``n`` samples (the last one shorter). Whole blocks
+    inside a chunk pass as views; only blocks across chunk boundaries are copied (into one
+    buffer, reused: a block is valid until the next one is asked for)."""
+    buffer: np.ndarray | None = None
+    filled = 0
+    for x in chunks:
+        x = np.asarray(x).reshape(-1)
+        pos = 0
+        if filled:
+            pos = min(n - filled, x.size)
+            buffer[filled:filled + pos] = x[:pos]
+            filled += pos
+            if filled < n:
+                continue
+            yield buffer
+            filled = 0
+        while x.size - pos >= n:
+            yield x[pos:pos + n]
+            pos += n
+        if pos < x.size:
+            if buffer is None:
+                buffer = np.empty(n, _working_dtype(x))
+            filled = x.size - pos
+            buffer[:filled] = x[pos:]
+    if filled:
+        yield buffer[:filled]
 
 
 @dataclass
@@ -262,12 +399,23 @@ def vibration_metrics(chunks: Iterable[np.ndarray], sample_rate_Hz: float, *, n_
     welch = WelchAccumulator(sample_rate_Hz, nperseg, overlap)
     f_1x = speed_rpm / 60.0 if speed_rpm and speed_rpm > 0 else None
     demod = Demodulator(f_1x, sample_rate_Hz, t_first_s) if f_1x else None
-    for x in chunks:
-        x = np.asarray(x)
-        d = moments.update(x)    # x - reference, float64
-        welch.update(x)          # float32 records are transformed in single precision
+    # one pass per block: x - reference; one matrix product gives the row sums (moments, the
+    # Welch segment means) and the 1x demodulation; the Welch segments in one 2-D transform
+    block = welch.step * -(-BLOCK // welch.step)
+    aligned = welch.step % ROW == 0
+    tables: dict[type, np.ndarray] = {}
+    for x in _blocks(chunks, block):
+        d = moments.deviations(x)
+        dtype = d.dtype.type
+        if dtype not in tables:
+            columns = [_ones_column(dtype)] + ([demod.table(dtype)] if demod else [])
+            tables[dtype] = np.ascontiguousarray(np.hstack(columns))
+        rows = _row_products(d, tables[dtype])
+        moments.merge(d.size, *_sums(d, rows[:, 0]), float(np.minimum.reduce(x)),
+                      float(np.maximum.reduce(x)))
+        welch.update(x, _piece_sums(rows[:, 0], welch.step, moments.reference) if aligned else None)
         if demod is not None:
-            demod.update(d)
+            demod.update(d, rows[:, 1:])
         if callback is not None:
             callback(min(moments.n / n_samples, 1.0), "")
     freqs, G = welch.psd()
@@ -296,6 +444,14 @@ def vibration_metrics(chunks: Iterable[np.ndarray], sample_rate_Hz: float, *, n_
         if zone_boundaries_m_per_s is not None:
             result.velocity_zone = zone(result.velocity_rms_m_per_s, zone_boundaries_m_per_s)
     return result
+
+
+def _piece_sums(row_sums: np.ndarray, step: int, reference: float) -> np.ndarray:
+    """Sums of ``x`` over the whole steps of a block from the row sums of ``d = x - reference``."""
+    per_step = step // ROW
+    n_steps = row_sums.size // per_step
+    sums = row_sums[:n_steps * per_step].reshape(n_steps, per_step).sum(axis=1, dtype=np.float64)
+    return sums + step * reference
 
 
 def _geometric_sum(frequency_Hz: float, sample_rate_Hz: float, t_first_s: float, n: int) -> complex:

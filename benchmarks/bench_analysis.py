@@ -5,9 +5,12 @@
 Writes, with daq.store, a temporary session holding a 4-channel vibration record at 25.6 kS/s
 (float32; 60 minutes are 1.47 GB) and a second one holding an impact run of 20 hits, then:
 
-1. reads the four signals with plain h5py (chunk by chunk) -- the baseline;
+1. reads the four signals with plain h5py, chunk by chunk, all samples into memory, in each of
+   four ways (a new array per chunk or one preallocated buffer, chunks of 2^20 or 2^17) -- the
+   baseline is the fastest;
 2. computes the vibration metrics (analysis.session.analyze_session) in a subprocess, measuring
-   its wall time and peak resident memory (ru_maxrss);
+   its wall time and peak resident memory (ru_maxrss); steps 1-2 run twice, the best wall time
+   of each is compared (the largest peak memory is reported);
 3. times the FRF step (analysis.frf: H1, H2, coherence) beside pyFRF on the same blocks.
 
 Targets: vibration metrics at least half the speed of the plain read (time ratio <= 2), peak
@@ -31,6 +34,7 @@ CHILD = r"""
 import json, resource, sys, time
 t0 = time.perf_counter()
 from analysis.session import AnalysisSettings, analyze_session
+import daq.store, rigsim.bearing    # imported lazily by the analysis: not timed, like `import h5py`
 base_kB = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
 t1, c1 = time.perf_counter(), time.process_time()
 result = analyze_session(sys.argv[1], AnalysisSettings())
@@ -41,18 +45,38 @@ print(json.dumps({"wall_s": t2 - t1, "cpu_s": c2 - c1, "import_s": t1 - t0, "bas
 """
 PLAIN_READ = r"""
 import json, resource, sys, time
-import h5py
+import h5py, numpy as np
+
+def sliced(ds, n):                       # a new array per chunk
+    total = 0
+    for a in range(0, ds.shape[0], n):
+        total += ds[a:a + n].size
+    return total
+
+def into_buffer(ds, n):                  # low-level read into one preallocated buffer
+    buf, total = np.empty(n, ds.dtype), 0
+    file_space = ds.id.get_space()
+    for a in range(0, ds.shape[0], n):
+        m = min(n, ds.shape[0] - a)
+        file_space.select_hyperslab((a,), (m,))
+        ds.id.read(h5py.h5s.create_simple((m,)), file_space, buf[:m])
+        total += m
+    return total
+
+read = {"sliced": sliced, "into_buffer": into_buffer}[sys.argv[2]]
+n = int(sys.argv[3])
 t0, c0 = time.perf_counter(), time.process_time()
 total = 0
 with h5py.File(sys.argv[1], "r") as f:
     for name, ds in f["runs/run-0001/signals"].items():
-        for a in range(0, ds.shape[0], 1 << 20):
-            total += ds[a:a + (1 << 20)].size
+        total += read(ds, n)
 print(json.dumps({"wall_s": time.perf_counter() - t0, "cpu_s": time.process_time() - c0,
                   "samples": total,
                   "peak_MB": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024}))
 """
-
+#: the plain reads tried; the baseline is the fastest of them (best of two rounds)
+READ_WAYS = [("sliced", 1 << 20), ("sliced", 1 << 17), ("into_buffer", 1 << 20),
+             ("into_buffer", 1 << 17)]
 
 def write_vibration_session(path: Path, minutes: float) -> int:
     from daq.store import SessionWriter, SignalSpec
@@ -123,15 +147,20 @@ def main() -> None:
         size_GB = vib.stat().st_size / 1e9
         print(f"wrote {args.minutes:g} min x 4 channels at {FS:g} S/s ({n * 4:,} samples, "
               f"{size_GB:.2f} GB) in {time.perf_counter() - t0:.1f} s")
-        read1 = run_child(PLAIN_READ, str(vib))
-        metrics = run_child(CHILD, str(vib))
-        read2 = run_child(PLAIN_READ, str(vib))     # page cache now as warm for both
-        read_s = min(read1["wall_s"], read2["wall_s"])
+        reads, analyses = [], []
+        for _ in range(2):   # two rounds, reads then analysis: the best of each (shared machine)
+            reads += [run_child(PLAIN_READ, str(vib), way, str(n_read)) for way, n_read in READ_WAYS]
+            analyses.append(run_child(CHILD, str(vib)))
+        metrics = min(analyses, key=lambda m: m["wall_s"])
+        metrics["peak_MB"] = max(m["peak_MB"] for m in analyses)
+        assert all(r["samples"] == 4 * n for r in reads), "the plain read missed samples"
+        best = min(range(len(reads)), key=lambda i: reads[i]["wall_s"])
+        read_s, read_cpu = reads[best]["wall_s"], reads[best]["cpu_s"]
+        way, n_read = READ_WAYS[best % len(READ_WAYS)]
         ratio = metrics["wall_s"] / read_s
         print("\nvibration metrics (RMS, p-p, Welch, 1x, velocity RMS) of the whole record")
-        read_cpu = min(read1["cpu_s"], read2["cpu_s"])
         print(f"  plain h5py read        {read_s:8.2f} s wall {read_cpu:7.2f} s CPU   peak RSS "
-              f"{read1['peak_MB']:5.0f} MB")
+              f"{reads[best]['peak_MB']:5.0f} MB  (fastest way: {way}, chunks of {n_read})")
         print(f"  analysis               {metrics['wall_s']:8.2f} s wall {metrics['cpu_s']:7.2f} s CPU   "
               f"peak RSS {metrics['peak_MB']:5.0f} MB (after imports {metrics['base_MB']:.0f} MB)")
         print(f"  per sample: read {1e9 * read_s / (4 * n):.1f} ns, analysis "

@@ -137,3 +137,110 @@ def test_memory_does_not_grow_with_the_record():
         assert r.n_samples == n_chunks << 18
     assert peaks[1] < 1.2 * peaks[0]
     assert peaks[1] < 60e6          # a few chunk-sized buffers, whatever the record length
+
+
+def _reference_metrics(x64: np.ndarray, fs: float, nperseg: int, noverlap: int, f_1x: float,
+                       t_first_s: float):
+    """Everything in float64 and in one piece: numpy moments, scipy's Welch, a direct 1x sum."""
+    f, G = scipy.signal.welch(x64, fs, nperseg=nperseg, noverlap=noverlap)
+    t = t_first_s + np.arange(x64.size) / fs
+    phase = np.degrees(np.angle(np.sum((x64 - x64.mean()) * np.exp(-2j * np.pi * f_1x * t))))
+    return f, G, phase
+
+
+@pytest.mark.parametrize("overlap, chunk", [(0.0, 1 << 17), (0.0, 50_001), (0.5, 1 << 17),
+                                            (0.5, 77_777)])
+def test_float32_record_in_blocks_equals_a_float64_reference(overlap, chunk):
+    """The single-precision pass (rows of float32 sums, batched float32 transforms, blocks cut
+    across chunk boundaries or passed as views) agrees with float64 numpy/scipy to float32
+    accuracy, including a large offset, a record that ends inside a row and a segment."""
+    rng = np.random.default_rng(3)
+    n = 9 * (1 << 17) + 1234 + 77                       # blocks, a partial block, a partial row
+    t_first_s = 12.345
+    t = t_first_s + np.arange(n) / FS
+    f_1x = 5000.0 / 60.0
+    x = (2.5 + 0.3 * np.cos(2 * np.pi * f_1x * t + 0.7) + 0.1 * rng.standard_normal(n))
+    x32 = x.astype(np.float32)
+    x64 = x32.astype(np.float64)                       # the record as stored, exactly
+    nperseg = 4096
+    chunks = (x32[i:i + chunk] for i in range(0, n, chunk))
+    r = vibration_metrics(chunks, FS, n_samples=n, quantity="acceleration", t_first_s=t_first_s,
+                          speed_rpm=5000.0, nperseg=nperseg, overlap=overlap)
+    f_ref, G_ref, phase_ref = _reference_metrics(x64, FS, nperseg, int(nperseg * overlap), f_1x,
+                                                 t_first_s)
+    assert r.n_samples == n
+    assert r.mean == pytest.approx(np.mean(x64), rel=1e-7)
+    assert r.rms == pytest.approx(np.std(x64), rel=1e-6)
+    assert r.peak_to_peak == np.ptp(x64)               # min and max are exact
+    assert np.array_equal(r.frequencies_Hz, f_ref)
+    assert np.max(np.abs(r.psd - G_ref)) < 1e-5 * G_ref.max()
+    inside = (f_ref >= 10) & (f_ref <= 1000)
+    assert np.max(np.abs(r.psd[inside] - G_ref[inside]) / G_ref[inside]) < 1e-3
+    assert r.velocity_rms_m_per_s == pytest.approx(velocity_rms(f_ref, G_ref), rel=1e-5)
+    assert r.one_x_phase_deg == pytest.approx(phase_ref, abs=1e-4)
+
+
+def test_float64_record_keeps_double_precision_through_the_blocks():
+    """A float64 record goes through the same block pass in double precision: moments to 1e-12
+    and the 1x phase of the direct sum to 1e-9 degrees, with chunks cut at odd places."""
+    rng = np.random.default_rng(4)
+    n = 3 * (1 << 17) + 5
+    t = 0.5 + np.arange(n) / FS
+    x = 1e3 + np.sin(2 * np.pi * 83.0 * t + 1.1) + 0.01 * rng.standard_normal(n)
+    chunks = (x[i:i + 99_991] for i in range(0, n, 99_991))
+    r = vibration_metrics(chunks, FS, n_samples=n, quantity="displacement", t_first_s=0.5,
+                          speed_rpm=60 * 83.0, nperseg=2048)
+    _, _, phase_ref = _reference_metrics(x, FS, 2048, 1024, 83.0, 0.5)
+    assert r.rms == pytest.approx(np.std(x), rel=1e-12)
+    assert r.mean == pytest.approx(np.mean(x), rel=1e-14)
+    assert r.one_x_phase_deg == pytest.approx(phase_ref, abs=1e-9)
+    assert r.one_x_phase_deg == pytest.approx(np.degrees(1.1) - 90.0, abs=0.1)   # sin = cos - 90
+
+
+def test_session_signals_analysed_in_threads_equal_each_signal_alone(tmp_path):
+    """analyze_session runs a vibration run's signals in threads: each signal's metrics equal
+    vibration_metrics of that signal read whole, in the store's order, and progress is
+    reported from the calling thread only, ending at 1."""
+    import threading
+
+    from analysis.session import AnalysisSettings, analyze_session
+    from daq.store import SessionWriter, SignalSpec, open_session
+
+    rng = np.random.default_rng(5)
+    n = 3 * (1 << 17) + 999
+    t = np.arange(n) / FS
+    data = {"acc_a": (0.8 * np.cos(2 * np.pi * 83.33 * t) + 0.2 * rng.standard_normal(n)),
+            "disp_b": 1e-6 * (np.sin(2 * np.pi * 83.33 * t) + 0.1 * rng.standard_normal(n)),
+            "acc_c": (0.5 * np.cos(2 * np.pi * 616.7 * t) + 0.2 * rng.standard_normal(n))}
+    specs = [SignalSpec("acc_a", "acceleration", "m/s^2", FS),
+             SignalSpec("disp_b", "displacement", "m", FS),
+             SignalSpec("acc_c", "acceleration", "m/s^2", FS)]
+    path = tmp_path / "vib.h5"
+    with SessionWriter.create(path, rig={"name": "test"}) as w:
+        run = w.begin_run("vibration", specs, t_start_s=0.0, speed_rpm=5000.0)
+        for a in range(0, n, 100_000):
+            run.append_many({k: v[a:a + 100_000].astype(np.float32) for k, v in data.items()})
+        run.end(t_end_s=n / FS)
+    calls = []
+
+    def progress(fraction: float, message: str) -> None:
+        calls.append((fraction, threading.current_thread() is threading.main_thread()))
+
+    result = analyze_session(path, AnalysisSettings(), callback=progress)
+    vib = result.runs[0].vibration
+    with open_session(path) as session:
+        signals = session.runs[0].signals
+        assert list(vib) == list(signals)                # the store's order, not the threads'
+        stored = {name: (signals[name][:], signals[name].t_first_s) for name in data}
+    for name, (x, t_first_s) in stored.items():
+        assert x.dtype == np.float32 and x.size == n
+        alone = vibration_metrics_array(x, FS, quantity=vib[name].role, speed_rpm=5000.0,
+                                        t_first_s=t_first_s)
+        got = vib[name].metrics
+        assert got.rms == alone.rms and got.peak_to_peak == alone.peak_to_peak
+        assert np.array_equal(got.psd, alone.psd)
+        assert got.one_x_phase_deg == alone.one_x_phase_deg
+        assert got.velocity_rms_m_per_s == alone.velocity_rms_m_per_s
+    assert all(main for _, main in calls) and calls[-1][0] == 1.0
+    fractions = [f for f, _ in calls]
+    assert fractions == sorted(fractions)

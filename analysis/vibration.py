@@ -94,12 +94,13 @@ class RunningMoments:
     maximum: float = -np.inf
     reference: float | None = None
 
-    def deviations(self, x: np.ndarray) -> np.ndarray:
-        """``x - reference`` in the record's working precision (the first call sets the reference)."""
+    def deviations(self, x: np.ndarray, out: np.ndarray | None = None) -> np.ndarray:
+        """``x - reference`` in the record's working precision (the first call sets the
+        reference), into ``out`` if given (of that precision and x's size)."""
         if self.reference is None:
             self.reference = float(x[0])
         dtype = _working_dtype(x)
-        return np.subtract(x, dtype(self.reference), dtype=dtype)
+        return np.subtract(x, dtype(self.reference), dtype=dtype, out=out)
 
     def merge(self, n_b: int, sum_d: float, sum_d2: float, minimum: float, maximum: float) -> None:
         """Merge a chunk of ``n_b`` samples from its sums of ``d`` and ``d^2``, minimum and maximum."""
@@ -404,9 +405,12 @@ def vibration_metrics(chunks: Iterable[np.ndarray], sample_rate_Hz: float, *, n_
     block = welch.step * -(-BLOCK // welch.step)
     aligned = welch.step % ROW == 0
     tables: dict[type, np.ndarray] = {}
+    scratch = np.zeros(0)      # x - reference of a block, reused (no page faults per block)
     for x in _blocks(chunks, block):
-        d = moments.deviations(x)
-        dtype = d.dtype.type
+        dtype = _working_dtype(x)
+        if scratch.dtype != dtype or scratch.size < x.size:
+            scratch = np.empty(x.size, dtype)
+        d = moments.deviations(x, out=scratch[:x.size])
         if dtype not in tables:
             columns = [_ones_column(dtype)] + ([demod.table(dtype)] if demod else [])
             tables[dtype] = np.ascontiguousarray(np.hstack(columns))

@@ -743,6 +743,11 @@ class _VibrationRun(RunSim):
         for f, amps in sorted(by_freq.items()):
             phasor = np.exp(2j * np.pi * f / fs * k)
             self._line_phasors.append((f, (phasor.real.copy(), phasor.imag.copy()), amps))
+        # per-frame constants of the table lookup: the shaft cycles of a frame's samples from
+        # its first one, and every table's slope between points (None: an all-zero table)
+        self._frame_cycles = (np.arange(FRAME) * self._cycles_per_sample) % 1.0
+        self._slopes = {name: (np.diff(tab) if np.any(tab) else None)
+                        for name, tab in self._tables.items()}
 
     def _dc_level(self, name: str) -> float:
         return float(np.mean(self._tables[name][:-1]))
@@ -779,22 +784,26 @@ class _VibrationRun(RunSim):
 
     def _clean_frame(self, frame, start, stop, state):
         m = stop - start
-        cyc = np.arange(start, stop, dtype=np.float64) * self._cycles_per_sample
-        pos = (cyc - np.floor(cyc)) * _TABLE
+        # shaft cycles since the frame's start plus the start's phase: in [0, 2), equal to the
+        # cycles since the run's start modulo 1 (three passes instead of six)
+        cyc = self._frame_cycles[:m] + (start * self._cycles_per_sample) % 1.0
+        pos = cyc * _TABLE
         i0 = pos.astype(np.intp)
         w = pos - i0
-        i1 = i0 + 1
+        np.bitwise_and(i0, _TABLE - 1, out=i0)         # modulo the period (_TABLE = 2**13)
         fs = self.sample_rate_Hz
         shifts = {f: np.exp(2j * np.pi * f / fs * start) for f, _, _ in self._line_phasors}
         tmp = np.empty(m)
         data = {}
         for ci, c in enumerate(self._rig._d.channels):
-            tab = self._tables[c.name]
-            lo = tab[i0]
-            x = tab[i1]
-            x -= lo
-            x *= w
-            x += lo                                    # linear interpolation in the period
+            slope = self._slopes[c.name]
+            if slope is None:                          # no periodic response on this channel
+                x = np.zeros(m)
+            else:                                      # linear interpolation in the period
+                x = self._tables[c.name][i0]
+                tmp_slope = slope[i0]
+                tmp_slope *= w
+                x += tmp_slope
             for f, (re, im), amps in self._line_phasors:
                 if ci in amps:
                     amp = amps[ci] * shifts[f]

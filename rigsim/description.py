@@ -159,6 +159,8 @@ class RunningSpec:
     background_displacement_rms_m: float
     background_acceleration_rms_m_per_s2: float
     background_corner_Hz: float
+    ball_pass_harmonics: int = 4     # ball-by-ball varying compliance: BPFO harmonics (0: off)
+    ball_pass_sidebands: int = 6     # shaft-order sidebands of each
 
 
 @dataclass(frozen=True)
@@ -285,7 +287,7 @@ def parse(data: dict, path: str = "<rig>") -> RigDescription:
                {"balance_grade_mm_per_s", "unbalance_z_m", "gravity_m_per_s2", "probe_z_m",
                 "runout_m", "runout_phase_rad", "harmonics", "waviness_m",
                 "background_displacement_rms_m", "background_acceleration_rms_m_per_s2",
-                "background_corner_Hz"},
+                "background_corner_Hz", "ball_pass_harmonics", "ball_pass_sidebands"},
                {"balance_grade_mm_per_s", "unbalance_z_m", "probe_z_m"})
     wav = _Table(r.raw("waviness_m", {}), "running.waviness_m", {"cage", "bpfo", "bpfi", "bsf"})
     runout = r.numbers("runout_m", (0.3e-6,), minimum=0.0)
@@ -302,7 +304,13 @@ def parse(data: dict, path: str = "<rig>") -> RigDescription:
         background_displacement_rms_m=r.number("background_displacement_rms_m", 0.0, minimum=0.0),
         background_acceleration_rms_m_per_s2=r.number("background_acceleration_rms_m_per_s2",
                                                       0.0, minimum=0.0),
-        background_corner_Hz=r.number("background_corner_Hz", 2000.0, positive=True))
+        background_corner_Hz=r.number("background_corner_Hz", 2000.0, positive=True),
+        ball_pass_harmonics=r.integer("ball_pass_harmonics", 4),
+        ball_pass_sidebands=r.integer("ball_pass_sidebands", 6))
+    for key, limit in (("ball_pass_harmonics", 16), ("ball_pass_sidebands", 24)):
+        if getattr(running, key) > limit:
+            raise ConfigError(f"running.{key} = {getattr(running, key)}: at most {limit} (the "
+                              "ball-pass table's resolution)")
     probe_z = r.number("probe_z_m", minimum=0.0)
 
     d = _Table(data["daq"], "daq", {"sample_rate_Hz", "bits", "full_scale_V"}, {"sample_rate_Hz"})

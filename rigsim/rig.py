@@ -696,12 +696,14 @@ class _VibrationRun(RunSim):
             unbalance_N=self.unbalance_N, unbalance_z_m=run.unbalance_z_m, weight_N=weight,
             weight_z_m=ph.weight_z_m, nose_z_m=d.probe_z_m, harmonics=harmonics)
         self.support_law = law
+        self.ball_pass = self._ball_pass(run, k_lin, kh) if run.ball_pass_harmonics else None
         # one period of every channel, finely tabulated
         p = self.periodic
         n_tab = _TABLE
         runout = Runout(run.runout_m, run.runout_phase_rad)
         phase = 2 * np.pi * np.arange(n_tab) / n_tab
         self._tables = {}
+        self._bp_tables: dict[str, np.ndarray] = {}
         self._lines = {}
         freqs = defect_frequencies(ph.geometry, self.speed_rpm,
                                    self.condition.contact_angle_inner_deg)
@@ -719,6 +721,16 @@ class _VibrationRun(RunSim):
             else:
                 tab = np.zeros(n_tab)
             self._tables[c.name] = np.append(tab, tab[0])       # closed for interpolation
+            if self.ball_pass is not None:
+                bp = self.ball_pass
+                if c.measures == "nose_displacement":
+                    A = bp.nose_y if y else bp.nose_x
+                elif c.measures.endswith("housing_acceleration"):
+                    A = (bp.housing_acc_y if y else bp.housing_acc_x)[b]
+                else:
+                    A = None
+                if A is not None and np.any(A != 0):
+                    self._bp_tables[c.name] = bp.table(A, _BP_PHI, _BP_BETA)
             self._lines[c.name] = self._bearing_lines(c, freqs, k_b_lin)
         self._background = {}
         fs = self.sample_rate_Hz
@@ -732,6 +744,22 @@ class _VibrationRun(RunSim):
             self._background[c.name] = ((sos[0, :3] * (rms / gain), sos[0, 3:])
                                         if rms > 0 else None)
         self._cycles_per_sample = (self.speed_rpm / 60.0) / fs
+        # ball-pass tables as bilinear coefficients per cell, every channel in one row:
+        # x = c0 + c1 wb + c2 wp + c3 wp wb (one gather per sample for all channels)
+        self._bp_names = list(self._bp_tables)
+        self._bp_cells = None
+        if self._bp_names:
+            cells = np.empty((_BP_PHI * _BP_BETA, len(self._bp_names), 4))
+            for j, name in enumerate(self._bp_names):
+                t = self._bp_tables[name]
+                t = np.concatenate([t, t[:1]], axis=0)
+                t = np.concatenate([t, t[:, :1]], axis=1)          # closed in both phases
+                a, b, c, e = t[:-1, :-1], t[:-1, 1:], t[1:, :-1], t[1:, 1:]
+                for k, v in enumerate((a, b - a, c - a, e - c - b + a)):
+                    cells[:, j, k] = v.ravel()
+            # single precision: the ball-pass part is a small addition (1e-7 of itself is far
+            # below the ADC's resolution) and half the memory traffic is half its cost
+            self._bp_cells = cells.astype(np.float32)
         names = [c.name for c in d.channels]
         # lines: per frequency, the phasor over one frame and every channel's amplitude
         by_freq: dict[float, dict[int, complex]] = {}
@@ -751,6 +779,33 @@ class _VibrationRun(RunSim):
 
     def _dc_level(self, name: str) -> float:
         return float(np.mean(self._tables[name][:-1]))
+
+    def _ball_pass(self, run, k_lin: float, kh: float):
+        """The ball-by-ball part (rigsim.running.ball_pass_response): the varying compliance of
+        each bearing under the load it carries over the period just solved, at the ball pass
+        (BPFO at the run's contact angle) and its sidebands, on the linear rotor."""
+        from rigsim.bearing import defect_frequencies
+        from rigsim.running import ball_law, ball_pass_response
+        ph, d, p = self._rig._physics, self._rig._d, self.periodic
+        n_phase = max(32, 4 * run.ball_pass_sidebands + 4)
+        loads_x = np.array([p.waveform(f, n_phase) for f in p.support_x])
+        loads_y = np.array([p.waveform(f, n_phase) for f in p.support_y])
+        cond = self.condition
+        k_bearing = 1.0 / (1.0 / k_lin - 1.0 / kh) if math.isfinite(kh) else k_lin
+        reach = 5.0 * float(np.hypot(loads_x, loads_y).max()) / k_bearing + 1e-6
+        law = ball_law(ph.geometry, speed_rpm=self.speed_rpm,
+                       delta_T_C=self.temperature_C - d.preload.reference_temperature_C,
+                       ring_axial_m=float(cond.state.axial_displacement_m) + ph.geometry.axial_play_m,
+                       max_approach_m=reach)
+        bpfo = float(defect_frequencies(ph.geometry, self.speed_rpm,
+                                        cond.contact_angle_inner_deg)["bpfo_Hz"])
+        self._ball_pass_cycles_per_sample = bpfo / self.sample_rate_Hz
+        return ball_pass_response(
+            self.rotor, law, loads_x, loads_y, [d.supports.front_z_m, d.supports.rear_z_m],
+            [k_lin, k_lin], kh, shaft_frequency_Hz=self.speed_rpm / 60.0,
+            ball_pass_frequency_Hz=bpfo, nose_z_m=d.probe_z_m,
+            harmonics=run.ball_pass_harmonics, sidebands=run.ball_pass_sidebands,
+            f_max_Hz=0.45 * self.sample_rate_Hz, n_cage=max(32, 4 * run.ball_pass_harmonics + 4))
 
     def _bearing_lines(self, c, freqs: dict, k_b: float) -> list[tuple[float, complex]]:
         """Lines from the bearings' waviness (cage: ball-size variation, BPFO/BPFI: raceway
@@ -794,6 +849,17 @@ class _VibrationRun(RunSim):
         fs = self.sample_rate_Hz
         shifts = {f: np.exp(2j * np.pi * f / fs * start) for f, _, _ in self._line_phasors}
         tmp = np.empty(m)
+        ball_pass = {}
+        if self._bp_cells is not None:
+            # bilinear in (shaft phase, ball-pass phase)
+            bcyc = np.arange(start, stop, dtype=np.float64) * self._ball_pass_cycles_per_sample
+            pp = (cyc - np.floor(cyc)) * _BP_PHI
+            pb = (bcyc - np.floor(bcyc)) * _BP_BETA
+            j0, k0 = pp.astype(np.intp), pb.astype(np.intp)
+            wp, wb = (pp - j0).astype(np.float32), (pb - k0).astype(np.float32)
+            basis = np.stack([np.ones(m, np.float32), wb, wp, wp * wb], axis=-1)
+            values = np.einsum("mck,mk->cm", self._bp_cells[j0 * _BP_BETA + k0], basis)
+            ball_pass = dict(zip(self._bp_names, values))
         data = {}
         for ci, c in enumerate(self._rig._d.channels):
             slope = self._slopes[c.name]
@@ -811,6 +877,8 @@ class _VibrationRun(RunSim):
                     x += tmp
                     np.multiply(im[:m], amp.imag, out=tmp)
                     x -= tmp
+            if c.name in ball_pass:
+                x += ball_pass[c.name]
             bg = self._background[c.name]
             if bg is not None:
                 b_bg, a_bg = bg
@@ -836,3 +904,4 @@ class _VibrationRun(RunSim):
 
 _LINES = ("cage", "bpfo", "bpfi", "bsf")
 _TABLE = 8192   # points per shaft period of the tabulated periodic response
+_BP_PHI, _BP_BETA = 128, 128   # ball-pass table: shaft phase x ball-pass phase

@@ -1,5 +1,6 @@
 """The default rig reproduces the paper's stiffness trend as the analysis measures it; the
-contrast rig (nominal 300 N spring preload) does not. Temperatures are reached the way the paper
+contrast rig (nominal 300 N spring preload) does not. The vibration targets are NOT reached
+(docs/software-rig.md): the tests pin what the physics gives. Temperatures are reached the way the paper
 did: the heater controller soaks the rig for 8 h at each setpoint (simulated time)."""
 from __future__ import annotations
 
@@ -70,7 +71,8 @@ def _vibration_change(name: str) -> dict:
         for speed in (5000.0, 10000.0):
             rig.set_speed(speed)
             rig.advance(10.0)
-            out[(speed, setpoint)] = rig.vibration_run(1.0).truth()
+            run = rig.vibration_run(1.0)
+            out[(speed, setpoint)] = {**run.truth(), "ball_pass": run.ball_pass}
             rig.set_speed(0.0)
             rig.advance(10.0)
     return out
@@ -87,6 +89,15 @@ def test_default_rig_vibration_falls_with_temperature_and_grows_with_speed():
         assert warm["preload_N"] > cold["preload_N"]
     assert v[(10000.0, 20.0)]["rms_disp_nose_x"] > v[(5000.0, 20.0)]["rms_disp_nose_x"]
     assert v[(10000.0, 40.0)]["rms_disp_nose_x"] > v[(5000.0, 40.0)]["rms_disp_nose_x"]
+    # ball by ball (rigsim.running.ball_pass_response): every ball of both bearings carries load
+    # through the whole period in both states (the centrifugal force holds the balls against the
+    # inner race; contact loss needs ~15 um of ring travel, the orbit is ~1 um), so the varying
+    # compliance is picometres: no partial load zone, no looseness harmonics
+    for key, run in v.items():
+        bp = run["ball_pass"]
+        np.testing.assert_array_equal(bp.loaded_fraction, 1.0)
+        vc = np.sqrt(2 * np.sum(np.abs(bp.nose_x) ** 2))
+        assert vc < 1e-4 * run["rms_disp_nose_x"], key
 
 
 def test_contrast_rig_vibration_hardly_changes():

@@ -760,6 +760,7 @@ class _VibrationRun(RunSim):
             # single precision: the ball-pass part is a small addition (1e-7 of itself is far
             # below the ADC's resolution) and half the memory traffic is half its cost
             self._bp_cells = cells.astype(np.float32)
+            self._frame_bp_cycles = (np.arange(FRAME) * self._ball_pass_cycles_per_sample) % 1.0
         names = [c.name for c in d.channels]
         # lines: per frequency, the phasor over one frame and every channel's amplitude
         by_freq: dict[float, dict[int, complex]] = {}
@@ -852,7 +853,7 @@ class _VibrationRun(RunSim):
         ball_pass = {}
         if self._bp_cells is not None:
             # bilinear in (shaft phase, ball-pass phase)
-            bcyc = np.arange(start, stop, dtype=np.float64) * self._ball_pass_cycles_per_sample
+            bcyc = self._frame_bp_cycles[:m] + (start * self._ball_pass_cycles_per_sample) % 1.0
             pp = (cyc - np.floor(cyc)) * _BP_PHI
             pb = (bcyc - np.floor(bcyc)) * _BP_BETA
             j0, k0 = pp.astype(np.intp), pb.astype(np.intp)

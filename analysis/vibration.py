@@ -19,6 +19,18 @@ Conventions
   speed error); phase of ``sum x e^{-j 2 pi f_1x t_s}`` over the run, i.e. ``x ~ A cos(2 pi f_1x
   t_s + phase)`` with ``t_s`` session time -- comparable between signals of one run.
 
+Precision and speed
+-------------------
+The stream is cut into blocks of ``BLOCK`` samples (whole Welch steps of the record) and each
+block is visited once in the record's own precision: a float32 record stays float32 (its sums
+run over rows of ``ROW`` samples in single precision, then in float64), a float64 record stays
+float64. Per block: ``d = x - x[0]``; one matrix product of ``d``'s rows with ``[1, cos, -sin]``
+gives the row sums (moments, Welch segment means) and the 1x demodulation; ``sum d^2`` per row;
+minimum and maximum of ``x`` (exact); the Welch segments windowed into a reused buffer and
+transformed in one 2-D call; their power summed in groups of 8 segments. A float32 record agrees
+with float64 numpy/scipy to about 1e-7 (tested: RMS to 1e-6, PSD to 1e-5 of its peak, 1x phase
+to 1e-4 degree); the velocity RMS reuses the Welch PSD (no second transform: it is its definition).
+
 References: P. D. Welch, IEEE Trans. Audio Electroacoust. 15 (1967) 70-73; ISO 20816-1:2016.
 """
 from __future__ import annotations
@@ -166,6 +178,7 @@ class WelchAccumulator:
         self._tail = np.zeros(0)
         self._tail_sums: np.ndarray | None = np.zeros(0)   # sums of the tail's steps, if known
         self._power = np.zeros(self.nperseg // 2 + 1)
+        self._last_spectra: np.ndarray | None = None
         self.n_segments = 0
 
     def update(self, x: np.ndarray, piece_sums: np.ndarray | None = None) -> None:
@@ -195,7 +208,11 @@ class WelchAccumulator:
                                  axis=1, overwrite_x=True)
         nb = self._mean_spectrum.size
         spectra[:, :nb] -= (seg_mean[:, None] * self._mean_spectrum).astype(spectra.dtype)
-        self._power += _power_sum(spectra)
+        _add_power(spectra, self._power)
+        # kept until the next chunk's transform exists: the allocator then reuses this memory
+        # instead of returning it to the system and faulting it back in (~100 page faults, 1-2
+        # ns/sample, per block of 2^17 samples measured without this)
+        self._last_spectra = spectra
         self.n_segments += n_seg
         self._tail = data[n_seg * step:].copy()
         self._tail_sums = sums[n_seg:] if self._tail.size == (sums.size - n_seg) * step else None
@@ -217,17 +234,15 @@ class WelchAccumulator:
         return np.fft.rfftfreq(self.nperseg, 1.0 / self.sample_rate_Hz), G
 
 
-def _power_sum(spectra: np.ndarray) -> np.ndarray:
-    """``sum |spectra|^2`` over the rows, in float64: the real and imaginary parts as one real
-    array, squared and summed down groups of 8 rows in the spectra's precision (one pass)."""
+def _add_power(spectra: np.ndarray, total: np.ndarray) -> None:
+    """``total += sum |spectra|^2`` over the rows, in float64: the real and imaginary parts as one
+    real array, squared and summed down groups of 8 rows in the spectra's precision (one pass)."""
     parts = spectra.view(spectra.real.dtype).reshape(spectra.shape[0], -1)
-    total = np.zeros(spectra.shape[1])
     for a in range(0, parts.shape[0], 8):
         group = parts[a:a + 8]
         squares = np.einsum("ij,ij->j", group, group).reshape(-1, 2)
         total += squares[:, 0]
         total += squares[:, 1]
-    return total
 
 
 def _hann(n: int) -> np.ndarray:

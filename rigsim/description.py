@@ -161,6 +161,7 @@ class RunningSpec:
     background_corner_Hz: float
     ball_pass_harmonics: int = 4     # ball-by-ball varying compliance: BPFO harmonics (0: off)
     ball_pass_sidebands: int = 6     # shaft-order sidebands of each
+    ball_pass_min_power_fraction: float = 1e-6   # synthesised where it matters at least this
 
 
 @dataclass(frozen=True)
@@ -287,7 +288,8 @@ def parse(data: dict, path: str = "<rig>") -> RigDescription:
                {"balance_grade_mm_per_s", "unbalance_z_m", "gravity_m_per_s2", "probe_z_m",
                 "runout_m", "runout_phase_rad", "harmonics", "waviness_m",
                 "background_displacement_rms_m", "background_acceleration_rms_m_per_s2",
-                "background_corner_Hz", "ball_pass_harmonics", "ball_pass_sidebands"},
+                "background_corner_Hz", "ball_pass_harmonics", "ball_pass_sidebands",
+                "ball_pass_min_power_fraction"},
                {"balance_grade_mm_per_s", "unbalance_z_m", "probe_z_m"})
     wav = _Table(r.raw("waviness_m", {}), "running.waviness_m", {"cage", "bpfo", "bpfi", "bsf"})
     runout = r.numbers("runout_m", (0.3e-6,), minimum=0.0)
@@ -306,7 +308,8 @@ def parse(data: dict, path: str = "<rig>") -> RigDescription:
                                                       0.0, minimum=0.0),
         background_corner_Hz=r.number("background_corner_Hz", 2000.0, positive=True),
         ball_pass_harmonics=r.integer("ball_pass_harmonics", 4),
-        ball_pass_sidebands=r.integer("ball_pass_sidebands", 6))
+        ball_pass_sidebands=r.integer("ball_pass_sidebands", 6),
+        ball_pass_min_power_fraction=r.number("ball_pass_min_power_fraction", 1e-6, minimum=0.0))
     for key, limit in (("ball_pass_harmonics", 16), ("ball_pass_sidebands", 24)):
         if getattr(running, key) > limit:
             raise ConfigError(f"running.{key} = {getattr(running, key)}: at most {limit} (the "

@@ -746,7 +746,7 @@ class _VibrationRun(RunSim):
         self._cycles_per_sample = (self.speed_rpm / 60.0) / fs
         # ball-pass tables as bilinear coefficients per cell, every channel in one row:
         # x = c0 + c1 wb + c2 wp + c3 wp wb (one gather per sample for all channels)
-        self._bp_names = list(self._bp_tables)
+        self._bp_names = self._ball_pass_channels(run)
         self._bp_cells = None
         if self._bp_names:
             cells = np.empty((_BP_PHI * _BP_BETA, len(self._bp_names), 4))
@@ -780,6 +780,24 @@ class _VibrationRun(RunSim):
 
     def _dc_level(self, name: str) -> float:
         return float(np.mean(self._tables[name][:-1]))
+
+    def _ball_pass_channels(self, run) -> list[str]:
+        """The channels whose ball-pass part is synthesised: those where its mean square is at
+        least ``running.ball_pass_min_power_fraction`` of the rest of the channel's (periodic
+        response, lines, background). A part below it changes the channel's rms by less than
+        half that fraction; it is left out of the samples and the truth alike."""
+        keep = []
+        for c in self._rig._d.channels:
+            if c.name not in self._bp_tables:
+                continue
+            tab = self._tables[c.name][:-1]
+            rest = float(np.var(tab)) + sum(abs(a) ** 2 / 2 for _, a in self._lines[c.name])
+            rest += {"nose_displacement": run.background_displacement_rms_m}.get(
+                c.measures, run.background_acceleration_rms_m_per_s2) ** 2
+            part = float(np.mean(self._bp_tables[c.name] ** 2))
+            if part >= run.ball_pass_min_power_fraction * rest:
+                keep.append(c.name)
+        return keep
 
     def _ball_pass(self, run, k_lin: float, kh: float):
         """The ball-by-ball part (rigsim.running.ball_pass_response): the varying compliance of

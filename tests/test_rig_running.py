@@ -165,6 +165,9 @@ def test_rig_samples_carry_the_ball_pass_series():
         return rig.vibration_run(0.05)
 
     d = load(None)
+    # this rig's VC part is below 1e-6 of the channels' power: synthesise it anyway
+    d = dataclasses.replace(d, running=dataclasses.replace(d.running,
+                                                           ball_pass_min_power_fraction=0.0))
     run = run_of(d)
     bp = run.ball_pass
     clean = next(run._frames(measured=False))[1]["acc_front"]
@@ -185,7 +188,8 @@ def test_rig_samples_carry_the_ball_pass_series():
 
 
 @pytest.mark.parametrize("key, value", [("ball_pass_harmonics", -1), ("ball_pass_harmonics", 99),
-                                        ("ball_pass_sidebands", 2.5), ("ball_pass_sidebands", 40)])
+                                        ("ball_pass_sidebands", 2.5), ("ball_pass_sidebands", 40),
+                                        ("ball_pass_min_power_fraction", -1e-6)])
 def test_bad_ball_pass_keys_name_the_key(key, value):
     import tomllib
 

@@ -772,6 +772,11 @@ class _VibrationRun(RunSim):
         for f, amps in sorted(by_freq.items()):
             phasor = np.exp(2j * np.pi * f / fs * k)
             self._line_phasors.append((f, (phasor.real.copy(), phasor.imag.copy()), amps))
+        # every channel's lines in one matrix product per frame (one pass instead of four per
+        # line and channel): the basis rows are the cos and sin of each line over a frame
+        self._line_channels = sorted({ci for _, _, amps in self._line_phasors for ci in amps})
+        self._line_basis = (np.array([part for _, pair, _ in self._line_phasors for part in pair])
+                            if self._line_phasors else None)
         # per-frame constants of the table lookup: the shaft cycles of a frame's samples from
         # its first one, and every table's slope between points (None: an all-zero table)
         self._frame_cycles = (np.arange(FRAME) * self._cycles_per_sample) % 1.0
@@ -866,8 +871,16 @@ class _VibrationRun(RunSim):
         w = pos - i0
         np.bitwise_and(i0, _TABLE - 1, out=i0)         # modulo the period (_TABLE = 2**13)
         fs = self.sample_rate_Hz
-        shifts = {f: np.exp(2j * np.pi * f / fs * start) for f, _, _ in self._line_phasors}
-        tmp = np.empty(m)
+        lines = {}
+        if self._line_basis is not None:
+            coef = np.zeros((len(self._line_channels), self._line_basis.shape[0]))
+            for j, (f, _, amps) in enumerate(self._line_phasors):
+                shift = np.exp(2j * np.pi * f / fs * start)      # the line's phase at `start`
+                for r, ci in enumerate(self._line_channels):
+                    if ci in amps:
+                        amp = amps[ci] * shift
+                        coef[r, 2 * j], coef[r, 2 * j + 1] = amp.real, -amp.imag
+            lines = dict(zip(self._line_channels, coef @ self._line_basis[:, :m]))
         ball_pass = {}
         if self._bp_cells is not None:
             # bilinear in (shaft phase, ball-pass phase)
@@ -889,13 +902,8 @@ class _VibrationRun(RunSim):
                 tmp_slope = slope[i0]
                 tmp_slope *= w
                 x += tmp_slope
-            for f, (re, im), amps in self._line_phasors:
-                if ci in amps:
-                    amp = amps[ci] * shifts[f]
-                    np.multiply(re[:m], amp.real, out=tmp)
-                    x += tmp
-                    np.multiply(im[:m], amp.imag, out=tmp)
-                    x -= tmp
+            if ci in lines:
+                x += lines[ci]
             if c.name in ball_pass:
                 x += ball_pass[c.name]
             bg = self._background[c.name]

@@ -115,3 +115,81 @@ def test_bad_sensor_values_are_config_errors():
         _probe(range_min=0.0)
     with pytest.raises(ConfigError, match="sensitivity"):
         _probe(sensitivity_V_per_unit=-1.0)
+
+
+def test_ac_coupling_equals_the_reference_section_to_one_code():
+    """The chain's first-order section (run as lfilter, in ADC codes) against scipy's sosfilt of
+    the same Butterworth high-pass applied in volts: the same codes but for rounding ties."""
+    ch = Channel(accelerometer(), FS)
+    s, lsb = ch.sensor.sensitivity_V_per_unit, ch.adc.lsb_V
+    rng = np.random.default_rng(11)
+    t = np.arange(100000) / FS
+    x = 3.0 + 20.0 * np.sin(2 * np.pi * 160.0 * t) + rng.standard_normal(t.size)
+    noise = rng.standard_normal(t.size)
+    ch.reset(3.0)
+    y = ch.measure(x, noise)
+    volts = (x + ch.sensor.noise_rms * noise) * s
+    sos = highpass_sos(0.5, FS)
+    ref_V, _ = signal.sosfilt(sos, volts, zi=signal.sosfilt_zi(sos) * 3.0 * s)
+    codes, ref_codes = np.round(y * s / lsb), np.round(ref_V / lsb)
+    assert np.abs(codes - ref_codes).max() <= 1
+    assert np.mean(codes != ref_codes) < 1e-3
+
+
+@pytest.fixture(scope="module")
+def vibration_frames():
+    """Four frames of a 10 000 rpm run of the default rig: measured and noise-free samples, and
+    the noise-free samples again without the background (the background alone is the
+    difference)."""
+    from rigsim.rig import FRAME, Rig
+    rig = Rig.from_file(None, seed=2)
+    rig.set_speed(10000.0)
+    rig.advance(10.0)
+    run = rig.vibration_run(4 * FRAME / FS)
+    frames = list(run._frames())
+    quiet = {name: None for name in run._background}
+    with_bg, run._background = run._background, quiet
+    state: dict = {}
+    no_bg = [run._clean_frame(f, f * FRAME, (f + 1) * FRAME, state) for f in range(4)]
+    run._background = with_bg
+    cat = lambda parts, n: np.concatenate([p[n] for p in parts])   # noqa: E731
+    names = [c.name for c in rig.fast_channels]
+    return {"rig": rig,
+            "measured": {n: cat([f[2] for f in frames], n) for n in names},
+            "clean": {n: cat([f[1] for f in frames], n) for n in names},
+            "no_background": {n: cat(no_bg, n) for n in names}}
+
+
+def test_sensor_noise_floor_is_white_at_the_configured_rms(vibration_frames):
+    """The force channel of a running spindle carries only the sensor's noise: its rms is the
+    configured noise_rms and its spectrum is flat (2 sigma^2 / fs per Hz) across the band."""
+    rig = vibration_frames["rig"]
+    sigma = next(c.noise_rms for c in rig._d.channels if c.name == "force")
+    y = vibration_frames["measured"]["force"]
+    assert not np.any(vibration_frames["clean"]["force"])
+    assert np.std(y) == pytest.approx(sigma, rel=0.01)
+    f, p = signal.welch(y, fs=FS, nperseg=4096)
+    level = 2 * sigma**2 / FS
+    for lo, hi in ((20.0, 1000.0), (1000.0, 5000.0), (5000.0, 11500.0)):
+        band = (f >= lo) & (f < hi)
+        assert np.mean(p[band]) == pytest.approx(level, rel=0.05)
+    # frames draw independent streams: no frame repeats another, no correlation between them
+    frame = 65536
+    r = np.corrcoef(y[:frame], y[frame:2 * frame])[0, 1]
+    assert abs(r) < 5 / np.sqrt(frame)
+
+
+def test_background_has_its_rms_and_butterworth_corner(vibration_frames):
+    """The running background: the configured rms (displacement at the probe, acceleration at
+    the housings) and a second-order Butterworth spectrum, -3 dB at the corner."""
+    rig = vibration_frames["rig"]
+    run_cfg = rig._d.running
+    corner = run_cfg.background_corner_Hz
+    for name, rms in (("disp_nose_x", run_cfg.background_displacement_rms_m),
+                      ("acc_front", run_cfg.background_acceleration_rms_m_per_s2)):
+        bg = vibration_frames["clean"][name] - vibration_frames["no_background"][name]
+        assert np.std(bg) == pytest.approx(rms, rel=0.03)
+        f, p = signal.welch(bg, fs=FS, nperseg=4096)
+        low = np.mean(p[(f > 20) & (f < 300)])
+        at_corner = np.interp(corner, f, p)
+        assert at_corner / low == pytest.approx(0.5, rel=0.1)

@@ -760,6 +760,11 @@ class _VibrationRun(RunSim):
             # single precision: the ball-pass part is a small addition (1e-7 of itself is far
             # below the ADC's resolution) and half the memory traffic is half its cost
             self._bp_cells = cells.astype(np.float32)
+            # the same coefficients as one contiguous table per channel and term, in double
+            # precision: four plain gathers and an in-place Horner scheme per channel cost
+            # about half of the gather of whole cells and the einsum
+            self._bp_coef = [[np.ascontiguousarray(cells[:, j, k]) for k in range(4)]
+                             for j in range(len(self._bp_names))]
             self._frame_bp_cycles = (np.arange(FRAME) * self._ball_pass_cycles_per_sample) % 1.0
         names = [c.name for c in d.channels]
         # lines: per frequency, the phasor over one frame and every channel's amplitude
@@ -885,13 +890,27 @@ class _VibrationRun(RunSim):
         if self._bp_cells is not None:
             # bilinear in (shaft phase, ball-pass phase)
             bcyc = self._frame_bp_cycles[:m] + (start * self._ball_pass_cycles_per_sample) % 1.0
-            pp = (cyc - np.floor(cyc)) * _BP_PHI
-            pb = (bcyc - np.floor(bcyc)) * _BP_BETA
-            j0, k0 = pp.astype(np.intp), pb.astype(np.intp)
-            wp, wb = (pp - j0).astype(np.float32), (pb - k0).astype(np.float32)
-            basis = np.stack([np.ones(m, np.float32), wb, wp, wp * wb], axis=-1)
-            values = np.einsum("mck,mk->cm", self._bp_cells[j0 * _BP_BETA + k0], basis)
-            ball_pass = dict(zip(self._bp_names, values))
+            # both phases in [0, 2) cycles: the cell indices wrap by masking (powers of two)
+            wp = cyc * _BP_PHI
+            j0 = wp.astype(np.intp)
+            wp -= j0
+            np.bitwise_and(j0, _BP_PHI - 1, out=j0)
+            wb = bcyc * _BP_BETA
+            k0 = wb.astype(np.intp)
+            wb -= k0
+            np.bitwise_and(k0, _BP_BETA - 1, out=k0)
+            j0 *= _BP_BETA
+            j0 += k0                                   # the cell of every sample
+            for name, (c0, c1, c2, c3) in zip(self._bp_names, self._bp_coef):
+                v = c3[j0]
+                v *= wb
+                v += c2[j0]
+                v *= wp                                # (c2 + c3 wb) wp
+                t = c1[j0]
+                t *= wb
+                v += t
+                v += c0[j0]                            # + c1 wb + c0
+                ball_pass[name] = v
         data = {}
         for ci, c in enumerate(self._rig._d.channels):
             slope = self._slopes[c.name]

@@ -377,7 +377,7 @@ def _analyze_vibration(run, settings: AnalysisSettings, warnings: list[str],
         try:
             metrics = vibration_metrics(
                 (x for _, x in sig.iter_chunks(settings.chunk_samples)), sig.sample_rate_Hz,
-                n_samples=len(sig), quantity=sig.role, t_first_s=sig.t_first_s,
+                n_samples=n, quantity=sig.role, t_first_s=sig.t_first_s,
                 speed_rpm=run.speed_rpm, velocity_band_Hz=settings.velocity_band_Hz,
                 zone_boundaries_m_per_s=settings.zone_boundaries_m_per_s, callback=progress)
             notes[sig.name] += [f"{run.run_id}/{sig.name}: {w}" for w in metrics.warnings]

@@ -48,18 +48,20 @@ def _case(kind: str, duration_s: float) -> dict:
 
 def _machine() -> str:
     """The cost of the two primitives that dominate a frame, to put the figures in context on a
-    shared machine (an idle modern core: about 5 ns per normal sample)."""
+    shared machine: normal samples from the simulator's bit generator (SFC64) and a first-order
+    IIR section run by lfilter, as the AC coupling is (an idle modern core: about 4-5 ns per
+    normal sample)."""
     import numpy as np
     from scipy import signal
-    rng = np.random.default_rng(0)
+    rng = np.random.Generator(np.random.SFC64(0))
     x = rng.standard_normal(1 << 16)
-    sos = signal.butter(1, 0.5, "highpass", fs=25600.0, output="sos")
+    b, a = signal.butter(1, 0.5, "highpass", fs=25600.0)
     t0 = time.process_time()
     for _ in range(50):
         rng.standard_normal(1 << 16)
     t1 = time.process_time()
     for _ in range(50):
-        signal.sosfilt(sos, x)
+        signal.lfilter(b, a, x)
     t2 = time.process_time()
     n = 50 * (1 << 16)
     return (f"machine: {1e9 * (t1 - t0) / n:.1f} ns per normal sample, "

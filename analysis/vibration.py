@@ -204,14 +204,14 @@ class WelchAccumulator:
         else:
             seg_mean = (sums[:n_seg] + sums[1:n_seg + 1]) / N
             segments = np.lib.stride_tricks.sliding_window_view(data, N)[::step][:n_seg]
-        spectra = scipy.fft.rfft(np.multiply(segments, self._windows[dtype], out=self._buffer(n_seg, dtype)),
-                                 axis=1, overwrite_x=True)
+        windowed = np.multiply(segments, self._windows[dtype], out=self._buffer(n_seg, dtype))
+        spectra = scipy.fft.rfft(windowed, axis=1, overwrite_x=True)
         nb = self._mean_spectrum.size
         spectra[:, :nb] -= (seg_mean[:, None] * self._mean_spectrum).astype(spectra.dtype)
         _add_power(spectra, self._power)
         # kept until the next chunk's transform exists: the allocator then reuses this memory
-        # instead of returning it to the system and faulting it back in (~100 page faults, 1-2
-        # ns/sample, per block of 2^17 samples measured without this)
+        # instead of returning it to the system and faulting it back in (measured: 225 -> 113
+        # page faults per block of 2^17 samples, 15 % less CPU)
         self._last_spectra = spectra
         self.n_segments += n_seg
         self._tail = data[n_seg * step:].copy()

@@ -8,8 +8,12 @@ One simulated hour (and, to show that memory does not grow with duration, a quar
 Printed per case: samples per second (all channels), the real-time factor beside the target
 (baseline: real time, 1x; targets 200x for vibration and 50x for impact runs on one core), and
 the peak of Python heap memory traced during the run (tracemalloc) for both durations: equal
-peaks show memory independent of duration. Run: ``python benchmarks/bench_sim.py [--hours H]``.
-Figures depend on the machine and its load.
+peaks show memory independent of duration. The CPU time is taken in a pass of its own without
+the tracer (tracemalloc hooks every allocation and would add about a third to the time); the
+memory in a second, traced pass (``--no-memory`` skips it). The run's set-up (bearing and
+rotor models, periodic solution) is inside the timed span.
+Run: ``OPENBLAS_NUM_THREADS=1 taskset -c 0 python benchmarks/bench_sim.py [--hours H]`` for one
+core. Figures depend on the machine and its load.
 """
 from __future__ import annotations
 
@@ -30,19 +34,30 @@ def _consume(run) -> int:
     return n
 
 
-def _case(kind: str, duration_s: float) -> dict:
+def _run(kind: str, duration_s: float):
+    """A fresh default rig (seed 1) and the run of this case; the set-up of the rig is not
+    timed, the run's construction is (the caller times it)."""
     rig = Rig.from_file(None, seed=1)
     if kind == "vibration":
         rig.set_speed(10000.0)
         rig.advance(10.0)
-    tracemalloc.start()
+    return lambda: (rig.vibration_run(duration_s) if kind == "vibration"
+                    else rig.impact_run(int(duration_s / 2.0), 2.0))
+
+
+def _case(kind: str, duration_s: float, memory: bool = True) -> dict:
+    start = _run(kind, duration_s)
     t0 = time.process_time()
-    run = (rig.vibration_run(duration_s) if kind == "vibration"
-           else rig.impact_run(int(duration_s / 2.0), 2.0))
+    run = start()
     n = _consume(run)
     cpu = time.process_time() - t0
-    _, peak = tracemalloc.get_traced_memory()
-    tracemalloc.stop()
+    peak = float("nan")
+    if memory:
+        start = _run(kind, duration_s)
+        tracemalloc.start()
+        _consume(start())
+        _, peak = tracemalloc.get_traced_memory()
+        tracemalloc.stop()
     return {"cpu_s": cpu, "samples": n, "peak_MB": peak / 1e6, "sim_s": run.duration_s}
 
 
@@ -71,6 +86,8 @@ def _machine() -> str:
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--hours", type=float, default=1.0)
+    parser.add_argument("--no-memory", action="store_true",
+                        help="skip the traced passes (peak memory)")
     args = parser.parse_args()
     long_s = 3600.0 * args.hours
     print(_machine())
@@ -78,7 +95,7 @@ def main() -> None:
           f"{'target':>7} {'ratio':>6} {'peak MB':>8}")
     for kind in ("vibration", "impact"):
         for duration in (long_s / 4, long_s):
-            r = _case(kind, duration)
+            r = _case(kind, duration, memory=not args.no_memory)
             rt = r["sim_s"] / r["cpu_s"]
             print(f"{kind:<10} {r['sim_s']:>9.0f}s {r['cpu_s']:>8.1f} "
                   f"{r['samples'] / r['cpu_s'] / 1e6:>8.2f} {rt:>11.0f}x "

@@ -774,14 +774,14 @@ class _VibrationRun(RunSim):
                 by_freq.setdefault(f, {})[ci] = amp
         k = np.arange(FRAME)
         self._line_phasors = []
-        for f, amps in sorted(by_freq.items()):
-            phasor = np.exp(2j * np.pi * f / fs * k)
-            self._line_phasors.append((f, (phasor.real.copy(), phasor.imag.copy()), amps))
         # every channel's lines in one matrix product per frame (one pass instead of four per
         # line and channel): the basis rows are the cos and sin of each line over a frame
+        self._line_basis = np.empty((2 * len(by_freq), FRAME)) if by_freq else None
+        for j, (f, amps) in enumerate(sorted(by_freq.items())):
+            phasor = np.exp(2j * np.pi * f / fs * k)
+            self._line_basis[2 * j], self._line_basis[2 * j + 1] = phasor.real, phasor.imag
+            self._line_phasors.append((f, None, amps))
         self._line_channels = sorted({ci for _, _, amps in self._line_phasors for ci in amps})
-        self._line_basis = (np.array([part for _, pair, _ in self._line_phasors for part in pair])
-                            if self._line_phasors else None)
         # per-frame constants of the table lookup: the shaft cycles of a frame's samples from
         # its first one, and every table's slope between points (None: an all-zero table)
         self._frame_cycles = (np.arange(FRAME) * self._cycles_per_sample) % 1.0

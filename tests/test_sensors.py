@@ -152,7 +152,9 @@ def vibration_frames():
     state: dict = {}
     no_bg = [run._clean_frame(f, f * FRAME, (f + 1) * FRAME, state) for f in range(4)]
     run._background = with_bg
-    cat = lambda parts, n: np.concatenate([p[n] for p in parts])   # noqa: E731
+    def cat(parts, n):
+        return np.concatenate([p[n] for p in parts])
+
     names = [c.name for c in rig.fast_channels]
     return {"rig": rig,
             "measured": {n: cat([f[2] for f in frames], n) for n in names},

@@ -419,8 +419,9 @@ class RunSim(ABC):
 
     # the frame machinery ---------------------------------------------------------------------
     def _noise(self, channel: int, stream: int, frame: int, n: int = FRAME) -> np.ndarray:
-        # SFC64 (Vigna's small fast chaotic generator, 2**64 period per stream, BigCrush clean)
-        # behind numpy's ziggurat draws normals about 10-30 % faster than the default PCG64;
+        # SFC64 (Chris Doty-Humphrey's Small Fast Chaotic PRNG; a 64-bit counter in its state:
+        # at least 2**64 draws per stream before any repeat) behind numpy's ziggurat draws
+        # normals about 10-30 % faster than the default PCG64;
         # every (seed, run, channel, stream, frame) key gets its own SeedSequence-seeded
         # stream, so streams stay independent and frames reproducible in any order.
         key = np.random.SeedSequence([self._rig.seed, self.run_index, channel, stream, frame])

@@ -469,9 +469,7 @@ class RunSim(ABC):
                 take = min(block_size, buffered)
                 data = {}
                 for n in names:
-                    cat = np.concatenate(buf[n]) if len(buf[n]) > 1 else buf[n][0]
-                    data[n], rest = cat[:take], cat[take:]
-                    buf[n] = [rest] if len(rest) else []
+                    data[n], buf[n] = _split(buf[n], take)
                 yield Block(self.t_start_s + emitted / fs, emitted, data)
                 emitted += take
                 buffered -= take
@@ -509,6 +507,24 @@ class RunSim(ABC):
             "bearing_radial_stiffness_N_per_m": cond.radial_stiffness_N_per_m,
             "bearing_axial_stiffness_N_per_m": cond.axial_stiffness_N_per_m,
         }
+
+
+def _split(pieces: list[np.ndarray], n: int) -> tuple[np.ndarray, list[np.ndarray]]:
+    """The first ``n`` samples of consecutive pieces, and the pieces left: a view when they lie
+    in the first piece, else a copy of just those samples (not of everything buffered)."""
+    head: list[np.ndarray] = []
+    got = 0
+    for k, piece in enumerate(pieces):
+        need = n - got
+        if len(piece) >= need:
+            rest = ([piece[need:]] if len(piece) > need else []) + pieces[k + 1:]
+            if not head:
+                return piece[:need], rest
+            head.append(piece[:need])
+            return np.concatenate(head), rest
+        head.append(piece)
+        got += len(piece)
+    raise ValueError(f"_split: {n} samples asked of {got} buffered")
 
 
 class _Stats:

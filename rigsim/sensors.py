@@ -159,7 +159,7 @@ class Channel:
     _zi: np.ndarray | None = field(default=None, init=False, repr=False)
 
     def __post_init__(self) -> None:
-        self._limits_V = limits_V(self.sensor, self.adc)
+        self._limits = limits(self.sensor, self.adc)          # engineering units
         self._sos = (highpass_sos(self.sensor.highpass_Hz, self.sample_rate_Hz)
                      if self.sensor.highpass_Hz > 0 else None)
         # the same first-order section as (b, a): lfilter runs it at about half sosfilt's cost
@@ -198,11 +198,11 @@ class Channel:
                 dc_codes = codes[0] if dc is None else dc * to_codes
                 self._zi = _signal.lfilter_zi(b, a) * dc_codes
             codes, self._zi = _signal.lfilter(b, a, codes, zi=self._zi)
-        # quantise (mid-tread), back to volts, clip at the range, back to engineering units
+        # quantise (mid-tread), the code's voltage in engineering units, clipped at the range:
+        # a clipped sample reads exactly the range limit (limits())
         np.round(codes, out=codes)
-        codes *= lsb
-        np.clip(codes, *self._limits_V, out=codes)
-        codes /= s
+        codes *= lsb / s
+        np.clip(codes, *self._limits, out=codes)
         return codes
 
 

@@ -10,7 +10,8 @@ Printed per case: samples per second (all channels), the real-time factor beside
 the peak of Python heap memory traced during the run (tracemalloc) for both durations: equal
 peaks show memory independent of duration. The CPU time is taken in a pass of its own without
 the tracer (tracemalloc hooks every allocation and would add about a third to the time); the
-memory in a second, traced pass (``--no-memory`` skips it). The run's set-up (bearing and
+memory in a second, traced pass (``--no-memory`` skips it). On a shared machine the least CPU
+time of ``--rounds`` timed rounds (default 2) is printed, the round least disturbed by others. The run's set-up (bearing and
 rotor models, periodic solution) is inside the timed span.
 Run: ``OPENBLAS_NUM_THREADS=1 taskset -c 0 python benchmarks/bench_sim.py [--hours H]`` for one
 core. Figures depend on the machine and its load.
@@ -45,12 +46,14 @@ def _run(kind: str, duration_s: float):
                     else rig.impact_run(int(duration_s / 2.0), 2.0))
 
 
-def _case(kind: str, duration_s: float, memory: bool = True) -> dict:
-    start = _run(kind, duration_s)
-    t0 = time.process_time()
-    run = start()
-    n = _consume(run)
-    cpu = time.process_time() - t0
+def _case(kind: str, duration_s: float, memory: bool = True, rounds: int = 1) -> dict:
+    cpu = float("inf")
+    for _ in range(rounds):            # the least CPU time of the rounds: the least disturbed
+        start = _run(kind, duration_s)
+        t0 = time.process_time()
+        run = start()
+        n = _consume(run)
+        cpu = min(cpu, time.process_time() - t0)
     peak = float("nan")
     if memory:
         start = _run(kind, duration_s)
@@ -88,6 +91,8 @@ def main() -> None:
     parser.add_argument("--hours", type=float, default=1.0)
     parser.add_argument("--no-memory", action="store_true",
                         help="skip the traced passes (peak memory)")
+    parser.add_argument("--rounds", type=int, default=2,
+                        help="timed rounds per case; the least CPU time is printed")
     args = parser.parse_args()
     long_s = 3600.0 * args.hours
     print(_machine())
@@ -95,7 +100,7 @@ def main() -> None:
           f"{'target':>7} {'ratio':>6} {'peak MB':>8}")
     for kind in ("vibration", "impact"):
         for duration in (long_s / 4, long_s):
-            r = _case(kind, duration, memory=not args.no_memory)
+            r = _case(kind, duration, memory=not args.no_memory, rounds=max(1, args.rounds))
             rt = r["sim_s"] / r["cpu_s"]
             print(f"{kind:<10} {r['sim_s']:>9.0f}s {r['cpu_s']:>8.1f} "
                   f"{r['samples'] / r['cpu_s'] / 1e6:>8.2f} {rt:>11.0f}x "

@@ -124,35 +124,16 @@ def _table(state, geom):
 
 def _plot(state, geom, path: Path, preload_N: float) -> None:
     """The paper's Fig. 5: (a) inner and (b) outer contact angle, (c) inner and (d) outer contact
-    load, (e) axial and (f) radial stiffness against the temperature rise, one curve per speed."""
-    import matplotlib
+    load, (e) axial and (f) radial stiffness against the temperature rise, one curve per speed.
 
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-    import numpy as np
+    The report draws the same panels: both use :func:`analysis.figures.bearing_model_figure`.
+    """
+    from analysis.figures import bearing_model_figure
 
-    panels = [("a", "contact_angle_inner_deg", 1.0, "inner contact angle (deg)"),
-              ("b", "contact_angle_outer_deg", 1.0, "outer contact angle (deg)"),
-              ("c", "contact_load_inner_N", 1.0, "inner contact load (N)"),
-              ("d", "contact_load_outer_N", 1.0, "outer contact load (N)"),
-              ("e", "axial_stiffness_N_per_m", 1e-6, "axial stiffness (N/um)"),
-              ("f", "radial_stiffness_N_per_m", 1e-6, "radial stiffness (N/um)")]
-    fig, axes = plt.subplots(2, 3, figsize=(13, 7.5), constrained_layout=True)
-    speeds = np.atleast_2d(state.speed_rpm)[:, 0]
-    rises = np.atleast_2d(state.delta_T_C)[0]
-    for ax, (letter, key, factor, label) in zip(axes.flat, panels):
-        values = np.atleast_2d(getattr(state, key)) * factor
-        for row, rpm in enumerate(speeds):
-            ax.plot(rises, values[row], marker="o", label=f"{rpm:.0f} rpm")
-        ax.set_xlabel("temperature rise of the balls (K)")
-        ax.set_ylabel(label)
-        ax.set_title(f"({letter})", loc="left")
-        ax.grid(True, alpha=0.3)
-        ax.legend(fontsize="small")
-    fig.suptitle(f"{geom.name}, {state.preload_mode} preload {preload_N:g} N: one bearing")
+    records = state.to_records()
+    figure = bearing_model_figure(records, sorted({r["speed_rpm"] for r in records}))
+    figure.suptitle(f"{geom.name}, {state.preload_mode} preload {preload_N:g} N: one bearing")
     try:
-        fig.savefig(path, dpi=110)
+        figure.savefig(path, dpi=110)
     except OSError as exc:
         raise ConfigError(f"--plot: cannot write {path} ({exc})")
-    finally:
-        plt.close(fig)

@@ -11,11 +11,11 @@
 from __future__ import annotations
 
 import math
-import tomllib
 from dataclasses import dataclass, field
 from pathlib import Path
 
 from rigsim.errors import BadFileError
+from rigsim.tomlfile import read_toml
 
 DATASETS_DIR = Path(__file__).resolve().parents[1] / "datasets"
 PAPER_FIGURES_FILE = Path(__file__).resolve().parent / "data" / "paper_figures.toml"
@@ -107,13 +107,7 @@ def paper_figures(file: Path | None = None) -> dict[str, PaperFigure]:
     Raises BadFileError for a missing or malformed file, naming the entry and the key.
     """
     source = PAPER_FIGURES_FILE if file is None else Path(file)
-    try:
-        with open(source, "rb") as handle:
-            document = tomllib.load(handle)
-    except FileNotFoundError:
-        raise BadFileError(f"{source}: paper figures file not found") from None
-    except tomllib.TOMLDecodeError as exc:
-        raise BadFileError(f"{source}: not valid TOML ({exc})") from None
+    document = read_toml(source, "paper figures file")
     entries = document.get("figure")
     if not isinstance(entries, list) or not entries:
         raise BadFileError(f"{source}: no [[figure]] entries")

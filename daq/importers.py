@@ -38,7 +38,6 @@ from __future__ import annotations
 
 import logging
 import math
-import tomllib
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -48,6 +47,7 @@ from daq.monitor import clipped_mask
 from daq.plan import _Table
 from daq.store import FLAG_CLIPPED, ROLES, UNITS, SeriesSpec, SessionWriter, SignalSpec
 from rigsim.errors import BadFileError, ConfigError, DriverError
+from rigsim.tomlfile import read_toml
 
 _CHUNK = 1 << 20
 _RUN_KINDS = ("impact", "vibration", "soak")
@@ -121,14 +121,7 @@ def import_file(path: str | Path, out: str | Path, *, map_path: str | Path | Non
 # ---- the map ---------------------------------------------------------------------------------
 def load_map(path: str | Path) -> _Map:
     path = Path(path)
-    try:
-        document = tomllib.loads(path.read_text(encoding="utf-8"))
-    except FileNotFoundError:
-        raise BadFileError(f"{path}: no such channel map") from None
-    except (OSError, UnicodeDecodeError) as exc:
-        raise BadFileError(f"{path}: cannot read the channel map: {exc}") from None
-    except tomllib.TOMLDecodeError as exc:
-        raise BadFileError(f"{path}: not valid TOML: {exc}") from None
+    document = read_toml(path, "channel map")
     top = _Table(document, str(path), "")
     top.allow("import", "channels", "runs")
     head = top.table("import", required=False) or _Table({}, str(path), "import")

@@ -36,12 +36,12 @@ Units are those an operator reads: degC, rpm, seconds, newtons. Every mistake is
 from __future__ import annotations
 
 import math
-import tomllib
 from dataclasses import asdict, dataclass
 from importlib import resources
 from pathlib import Path
 
-from rigsim.errors import BadFileError, ConfigError
+from rigsim.errors import ConfigError
+from rigsim.tomlfile import read_toml
 
 # What a heated spindle rig can reach: below it needs a chiller, above it cooks the grease.
 SETPOINT_RANGE_C = (-20.0, 150.0)
@@ -171,19 +171,7 @@ def load_plan(path: str | Path) -> Plan:
     path = Path(path)
     if not path.exists() and str(path) in SHIPPED_PLANS:
         path = shipped_plan_path(str(path))
-    try:
-        text = path.read_text(encoding="utf-8")
-    except FileNotFoundError:
-        raise BadFileError(f"{path}: no such plan file") from None
-    except IsADirectoryError:
-        raise BadFileError(f"{path}: is a directory, not a plan file") from None
-    except (OSError, UnicodeDecodeError) as exc:
-        raise BadFileError(f"{path}: cannot read the plan: {exc}") from None
-    try:
-        document = tomllib.loads(text)
-    except tomllib.TOMLDecodeError as exc:
-        raise BadFileError(f"{path}: not valid TOML: {exc}") from None
-    return parse_plan(document, source=str(path))
+    return parse_plan(read_toml(path, "plan file"), source=str(path))
 
 
 def parse_plan(document: dict, *, source: str = "plan") -> Plan:

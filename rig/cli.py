@@ -18,7 +18,6 @@ import sys
 import traceback
 
 import typer
-
 from typer.exceptions import Abort, TyperException
 
 from rigsim.errors import RigError

@@ -63,7 +63,8 @@ from pathlib import Path
 import numpy as np
 
 from rigsim import hertz
-from rigsim.errors import BadFileError, ConfigError, ConvergenceError, GeometryError
+from rigsim.errors import ConfigError, ConvergenceError, GeometryError
+from rigsim.tomlfile import read_toml
 
 PRELOAD_MODES = ("spring", "rigid", "elastic")
 CONTROL_MODES = ("outer", "inner")
@@ -221,14 +222,7 @@ class BearingGeometry:
     def from_toml(cls, path, *, allow_impossible_geometry: bool = False) -> BearingGeometry:
         """Read a geometry from a TOML file (see :meth:`from_dict`); BadFileError if unreadable."""
         path = Path(path)
-        try:
-            data = tomllib.loads(path.read_text(encoding="utf-8"))
-        except FileNotFoundError:
-            raise BadFileError(f"{path}: no such geometry file")
-        except (OSError, UnicodeDecodeError) as exc:
-            raise BadFileError(f"{path}: cannot read geometry file ({exc})")
-        except tomllib.TOMLDecodeError as exc:
-            raise BadFileError(f"{path}: not valid TOML ({exc})")
+        data = read_toml(path, "geometry file")
         return cls.from_dict(data, source=str(path), allow_impossible_geometry=allow_impossible_geometry)
 
 

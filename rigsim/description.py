@@ -12,12 +12,12 @@ shaft that cannot exist) with the file and the key in its one-line message.
 from __future__ import annotations
 
 import math
-import tomllib
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-from rigsim.errors import BadFileError, ConfigError, RigError
+from rigsim.errors import ConfigError, RigError
+from rigsim.tomlfile import read_toml
 
 DEFAULT_RIG = Path(__file__).resolve().parent / "rigs" / "default.toml"
 
@@ -223,14 +223,7 @@ _TOP = {"rig", "shaft", "bearings", "supports", "preload", "hammer", "running", 
 def load(path: str | Path | None = None) -> RigDescription:
     """Read and validate a rig file (None: the default rig, ``rigsim/rigs/default.toml``)."""
     p = Path(path) if path is not None else DEFAULT_RIG
-    try:
-        text = p.read_text()
-    except OSError as exc:
-        raise BadFileError(f"{p}: cannot read the rig file ({exc.strerror or exc})") from None
-    try:
-        data = tomllib.loads(text)
-    except tomllib.TOMLDecodeError as exc:
-        raise BadFileError(f"{p}: not a valid TOML file ({exc})") from None
+    data = read_toml(p, "rig file")
     try:
         return parse(data, str(p))
     except RigError as exc:

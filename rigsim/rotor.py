@@ -36,6 +36,7 @@ import numpy as np
 import scipy.linalg
 
 from rigsim.errors import ConfigError, GeometryError
+from rigsim.tomlfile import check_keys
 
 __all__ = [
     "PAPER_SHAFT",
@@ -176,7 +177,7 @@ class Shaft:
         """Build from a rig-file table (keys as the constructor; sections a list of tables)."""
         allowed = {"sections", "youngs_modulus_Pa", "shear_modulus_Pa", "density_kg_per_m3",
                    "elements_per_section", "shear_formula"}
-        _check_keys(d, allowed, {"sections"}, where)
+        check_keys(d, allowed, {"sections"}, where)
         raw_sections = d["sections"]
         if not isinstance(raw_sections, (list, tuple)) or not raw_sections:
             raise ConfigError(f"{where}.sections: a non-empty list of sections is needed")
@@ -185,7 +186,7 @@ class Shaft:
             w = f"{where}.sections[{i}]"
             if not isinstance(s, dict):
                 raise ConfigError(f"{w}: a table is needed, got {s!r}")
-            _check_keys(s, {"length_m", "outer_diameter_m", "inner_diameter_m", "elements"},
+            check_keys(s, {"length_m", "outer_diameter_m", "inner_diameter_m", "elements"},
                         {"length_m", "outer_diameter_m"}, w)
             try:
                 sections.append(ShaftSection(**{k: _number(v, f"{w}.{k}") for k, v in s.items()}))
@@ -851,18 +852,6 @@ def _whirl(x: np.ndarray, y: np.ndarray) -> str:
     if abs(cross) < 1e-6 * scale:
         return "planar"
     return "forward" if cross < 0 else "backward"
-
-
-def _check_keys(d: dict, allowed: set, required: set, where: str) -> None:
-    if not isinstance(d, dict):
-        raise ConfigError(f"{where}: a table is needed, got {d!r}")
-    for k in d:
-        if k not in allowed:
-            raise ConfigError(f"{where}.{k}: unknown key (expected one of "
-                              f"{', '.join(sorted(allowed))})")
-    for k in sorted(required):
-        if k not in d or d[k] is None:
-            raise ConfigError(f"{where}.{k}: missing value")
 
 
 def _number(value, where: str) -> float:

@@ -30,6 +30,7 @@ import numpy as np
 import scipy.linalg
 
 from rigsim.errors import ConfigError
+from rigsim.tomlfile import check_keys
 
 __all__ = [
     "AMBIENT",
@@ -80,17 +81,6 @@ _NETWORK_KEYS = {"ambient_C", "initial_C", "nodes", "links", "heater_node"}
 
 
 # --- validation helpers ------------------------------------------------------------------------
-
-def _check_keys(d, allowed, required, where):
-    if not isinstance(d, dict):
-        raise ConfigError(f"{where}: a table is needed, got {d!r}")
-    for k in d:
-        if k not in allowed:
-            raise ConfigError(f"{where}.{k}: unknown key (expected one of "
-                              f"{', '.join(sorted(allowed))})")
-    for k in sorted(required):
-        if d.get(k) is None:
-            raise ConfigError(f"{where}.{k}: missing value")
 
 
 def _number(value, where, *, minimum=None, positive=False):
@@ -192,14 +182,14 @@ class ThermalNetwork:
         """From a rig-file table: ambient_C, initial_C (number or table per node, optional),
         nodes (table: name -> {capacity_J_per_K}), links (list of {between = [a, b],
         conductance_W_per_K}; b may be "ambient"), heater_node (optional, default "heater")."""
-        _check_keys(d, _NETWORK_KEYS, {"ambient_C", "nodes", "links"}, where)
+        check_keys(d, _NETWORK_KEYS, {"ambient_C", "nodes", "links"}, where)
         ambient = _number(d["ambient_C"], f"{where}.ambient_C", minimum=-273.15)
         if not isinstance(d["nodes"], dict) or not d["nodes"]:
             raise ConfigError(f"{where}.nodes: a table of nodes is needed")
         nodes = {}
         for name, spec in d["nodes"].items():
             w = f"{where}.nodes.{name}"
-            _check_keys(spec, {"capacity_J_per_K"}, {"capacity_J_per_K"}, w)
+            check_keys(spec, {"capacity_J_per_K"}, {"capacity_J_per_K"}, w)
             nodes[name] = _number(spec["capacity_J_per_K"], f"{w}.capacity_J_per_K",
                                   positive=True)
         if not isinstance(d["links"], (list, tuple)):
@@ -207,7 +197,7 @@ class ThermalNetwork:
         links = []
         for k, link in enumerate(d["links"]):
             w = f"{where}.links[{k}]"
-            _check_keys(link, {"between", "conductance_W_per_K"},
+            check_keys(link, {"between", "conductance_W_per_K"},
                         {"between", "conductance_W_per_K"}, w)
             between = link["between"]
             if (not isinstance(between, (list, tuple)) or len(between) != 2
@@ -343,7 +333,7 @@ class Heater:
 
     @classmethod
     def from_dict(cls, d: dict, where: str = "thermal.heater") -> Heater:
-        _check_keys(d, {"node", "max_power_W"}, {"max_power_W"}, where)
+        check_keys(d, {"node", "max_power_W"}, {"max_power_W"}, where)
         return cls(max_power_W=_number(d["max_power_W"], f"{where}.max_power_W", positive=True),
                    node=str(d.get("node", "heater")))
 
@@ -444,14 +434,14 @@ class ThermalSystem:
     def from_dict(cls, d: dict, where: str = "thermal") -> ThermalSystem:
         """The rig file's [thermal] table: the network keys plus [heater] and [controller]
         (sensor_node, kp_W_per_K, ki_W_per_K_s, kd_W_s_per_K, derivative_filter_s, period_s)."""
-        _check_keys(d, _NETWORK_KEYS - {"heater_node"} | {"heater", "controller"},
+        check_keys(d, _NETWORK_KEYS - {"heater_node"} | {"heater", "controller"},
                     {"heater", "controller"}, where)
         heater = Heater.from_dict(d["heater"], f"{where}.heater")
         net_d = {k: v for k, v in d.items() if k not in ("heater", "controller")}
         network = ThermalNetwork.from_dict({**net_d, "heater_node": heater.node}, where)
         c = d["controller"]
         w = f"{where}.controller"
-        _check_keys(c, {"sensor_node", "kp_W_per_K", "ki_W_per_K_s", "kd_W_s_per_K",
+        check_keys(c, {"sensor_node", "kp_W_per_K", "ki_W_per_K_s", "kd_W_s_per_K",
                         "derivative_filter_s", "period_s"}, {"sensor_node", "kp_W_per_K"}, w)
         if c["sensor_node"] not in network.nodes:
             raise ConfigError(f"{w}.sensor_node = {c['sensor_node']!r}: not a node "

@@ -69,7 +69,7 @@ def test_a_malformed_figures_file_is_one_clear_error(tmp_path) -> None:
         "unknown_key.toml": good.replace("value = 2.0e4\n", "value = 2.0e4\nvalu = 1\n", 1),
         "not_quoted.toml": good.replace('as_printed = "12%"', 'as_printed = "13%"', 1),
     }
-    expected = {"missing.toml": "not found", "not_toml.toml": "not valid TOML",
+    expected = {"missing.toml": "no such paper figures file", "not_toml.toml": "not valid TOML",
                 "no_value.toml": "missing key 'value'", "bad_kind.toml": "'kind'",
                 "unknown_key.toml": "unknown key 'valu'", "not_quoted.toml": "not in the quote"}
     for name, text in cases.items():

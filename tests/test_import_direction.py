@@ -2,8 +2,9 @@
 
 - ``rigsim`` imports none of ``daq``, ``analysis``, ``rig``;
 - ``daq`` imports ``rigsim`` only in ``daq/sources/sim.py`` -- except the two leaf modules every
-  package shares, ``rigsim.errors`` (the one exception base) and ``rigsim.version``, which hold no
-  physics -- and never ``analysis`` or ``rig``;
+  package shares, ``rigsim.errors`` (the one exception base), ``rigsim.version`` and
+  ``rigsim.tomlfile`` (reading TOML files with one-line errors), which hold no physics -- and
+  never ``analysis`` or ``rig``;
 - ``analysis`` never imports ``rig``;
 - nothing imports ``rig`` but ``rig`` itself.
 """
@@ -16,7 +17,7 @@ import pytest
 
 ROOT = Path(__file__).resolve().parents[1]
 PACKAGES = ("rigsim", "daq", "analysis", "rig")
-SHARED_LEAVES = {"rigsim.errors", "rigsim.version"}
+SHARED_LEAVES = {"rigsim.errors", "rigsim.version", "rigsim.tomlfile"}
 
 
 def _imports(path: Path) -> list[tuple[int, str]]:

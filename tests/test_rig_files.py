@@ -101,9 +101,9 @@ def test_bad_rig_files_name_the_key(tmp_path, edit, error, key):
 
 
 def test_unreadable_and_malformed_files(tmp_path):
-    with pytest.raises(BadFileError, match="cannot read"):
+    with pytest.raises(BadFileError, match="no such rig file"):
         description.load(tmp_path / "missing.toml")
     bad = tmp_path / "bad.toml"
     bad.write_text("[rig\nname = 1")
-    with pytest.raises(BadFileError, match="not a valid TOML"):
+    with pytest.raises(BadFileError, match="not valid TOML"):
         description.load(bad)

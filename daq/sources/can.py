@@ -41,7 +41,6 @@ import math
 import socket
 import threading
 import time
-import tomllib
 from importlib import resources
 from pathlib import Path
 
@@ -49,7 +48,8 @@ import numpy as np
 
 from daq.candecode import CAN_FRAME_DTYPE, MessageDecoder, decode_frames, load_dbc
 from daq.sources.base import SERIES, BaseSource, ChannelInfo, SeriesChunk, SourceEvent, SourceOutput
-from rigsim.errors import BadFileError, ConfigError, DriverError
+from rigsim.errors import ConfigError, DriverError
+from rigsim.tomlfile import read_toml
 
 COUNTER_ROLE = "rolling_counter"
 COMMAND_ROLES = ("setpoint_temperature", "speed_command")
@@ -76,12 +76,7 @@ def dbc_path_for(rig_path: str | Path | None) -> Path:
     if rig_path is None:
         return shipped_dbc_path()
     rig_path = Path(rig_path)
-    try:
-        description = tomllib.loads(rig_path.read_text(encoding="utf-8"))
-    except OSError as exc:
-        raise BadFileError(f"cannot read rig description {rig_path}: {exc.strerror or exc}") from None
-    except tomllib.TOMLDecodeError as exc:
-        raise BadFileError(f"{rig_path} is not valid TOML: {exc}") from None
+    description = read_toml(rig_path, "rig file")
     dbc = description.get("can", {}).get("dbc") if isinstance(description.get("can"), dict) else None
     if dbc is None:
         return shipped_dbc_path()

@@ -50,7 +50,6 @@ the computer's), so absolute times are good to a few milliseconds, relative time
 from __future__ import annotations
 
 import time
-import tomllib
 from pathlib import Path
 
 import numpy as np
@@ -64,7 +63,8 @@ from daq.sources.base import (
     SourceBlock,
     SourceOutput,
 )
-from rigsim.errors import BadFileError, ConfigError, DriverError
+from rigsim.errors import ConfigError, DriverError
+from rigsim.tomlfile import read_toml
 
 G_M_PER_S2 = 9.80665
 OVERFLOW_ERROR = -200279
@@ -78,14 +78,7 @@ _TERMINALS = {"pseudo_diff": ("PSEUDO_DIFF", "PSEUDODIFFERENTIAL"),
 def load_config(path: str | Path) -> dict:
     """Read and check the DAQ configuration; one ConfigError naming the key for any mistake."""
     path = Path(path)
-    try:
-        document = tomllib.loads(path.read_text(encoding="utf-8"))
-    except FileNotFoundError:
-        raise BadFileError(f"{path}: no such DAQ configuration") from None
-    except (OSError, UnicodeDecodeError) as exc:
-        raise BadFileError(f"{path}: cannot read the DAQ configuration: {exc}") from None
-    except tomllib.TOMLDecodeError as exc:
-        raise BadFileError(f"{path}: not valid TOML: {exc}") from None
+    document = read_toml(path, "DAQ configuration")
     top = _Table(document, str(path), "")
     top.allow("task", "channels")
     task = top.table("task")

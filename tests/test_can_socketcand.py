@@ -187,18 +187,26 @@ def test_a_server_restart_is_survived_with_a_gap(tmp_path):
     # still arrive after it stopped, so "after" does not begin where the outage does
     heard = np.sort(np.concatenate([before["series"]["heater_power"][0],
                                     after["series"]["heater_power"][0]]))
-    outage_frames = round(np.max(np.diff(heard)) / 0.1) - 1
+    longest = int(np.argmax(np.diff(heard)))
+    outage_frames = round((heard[longest + 1] - heard[longest]) / 0.1) - 1
+    outage_middle_s = 0.5 * (heard[longest] + heard[longest + 1])
     gaps = [e for e in after["events"] if e.kind == "gap"]
     assert {e.channel for e in gaps} == {"RIG_BEARING_TEMP", "RIG_AMBIENT", "RIG_SPINDLE",
                                          "RIG_HEATER"}
     for gap in gaps:  # the new server's counters start again: the time gap counts
         assert abs(gap.value - outage_frames) <= 1, (gap, outage_frames)
         assert gap.value >= 5
-    # and the values after the restart are the second server's
-    sent = {round(_t_session(r["t"]), 6): r["signals"]["bearing_temp_front"]
-            for r in frames_in_log(read_log(log2), "sent") if r["name"] == "RIG_BEARING_TEMP"}
-    t_s, values = after["series"]["bearing_temp_front"]
-    assert len(t_s) > 5 and all(v == sent[round(t, 6)] for t, v in zip(t_s, values))
+    # and the values are the servers' own: the first's up to the outage, the second's after it
+    def sent_by(log):
+        return {round(_t_session(r["t"]), 6): r["signals"]["bearing_temp_front"]
+                for r in frames_in_log(read_log(log), "sent") if r["name"] == "RIG_BEARING_TEMP"}
+
+    first, second = sent_by(log1), sent_by(log2)
+    t_s, values = (np.asarray(a) for a in after["series"]["bearing_temp_front"])
+    late = t_s > outage_middle_s
+    assert np.count_nonzero(late) >= 3
+    assert all(v == second[round(t, 6)] for t, v in zip(t_s[late], values[late]))
+    assert all(v == first[round(t, 6)] for t, v in zip(t_s[~late], values[~late]))
 
 
 def test_setpoint_frames_reach_the_rig(faulty_bus):

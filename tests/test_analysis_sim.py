@@ -6,6 +6,8 @@ double or over-range are the ones rejected.
 """
 from __future__ import annotations
 
+import re
+
 import numpy as np
 import pytest
 
@@ -120,6 +122,57 @@ def test_vibration_peak_to_peak_against_the_noise_free_signal(campaign):
             else:
                 assert clean - 2 * sigma < v.metrics.peak_to_peak < clean + 12 * sigma, \
                     (run.run_id, name, v.metrics.peak_to_peak, clean, sigma)
+
+
+@pytest.fixture(scope="module")
+def noise_free_runs(tmp_path_factory):
+    """The default rig with every sensor's noise set to zero (the file's text, one key changed
+    per channel): what is recorded is then the noise-free signal through the AC coupling, the
+    anti-alias filter and the 24-bit ADC, and issue 6's 2 % applies to it directly."""
+    from daq.store import SessionWriter, SignalSpec
+    from rigsim.description import DEFAULT_RIG
+    from rigsim.rig import Rig
+
+    text = DEFAULT_RIG.read_text()
+    quiet, n = re.subn(r"(?m)^noise_rms = [0-9.eE+-]+", "noise_rms = 0.0", text)
+    assert n >= 4
+    folder = tmp_path_factory.mktemp("quiet")
+    (folder / "quiet.toml").write_text(quiet)
+    rig = Rig.from_file(folder / "quiet.toml", seed=3)
+    assert all(c["noise_rms"] == 0.0 for c in rig.description["channels"])
+    specs = [SignalSpec(c.name, c.role, c.unit, c.sample_rate_Hz, c.location, c.direction,
+                        c.sensor, c.sensitivity, c.sensitivity_unit, c.range_min, c.range_max)
+             for c in rig.fast_channels]
+    path, truth = folder / "quiet.h5", {}
+    with SessionWriter.create(path, rig=rig.description) as w:
+        for T, speed in ((20.0, 5000.0), (40.0, 10000.0)):
+            rig.set_setpoint(T)
+            rig.advance(3 * 3600.0)
+            rig.set_speed(speed)
+            rig.advance(30.0)
+            sim = rig.vibration_run(VIBRATION_S)
+            run = w.begin_run("vibration", specs, t_start_s=sim.t_start_s, speed_rpm=speed)
+            for block in sim.blocks(16384):
+                run.append_many(block.data)
+            rig.advance(sim.duration_s)
+            run.end(t_end_s=sim.t_start_s + sim.duration_s)
+            truth[run.run_id] = sim.truth()
+    return analyze_session(path, AnalysisSettings()), truth
+
+
+def test_vibration_of_noise_free_signals_within_2_percent(noise_free_runs):
+    """Issue 6, as written: RMS and peak-to-peak of the noise-free signals within 2 % of the
+    simulator's truth, on every channel (nose displacement, both housing accelerations)."""
+    result, truth = noise_free_runs
+    runs = [r for r in result.runs if r.kind == "vibration"]
+    assert len(runs) == 2
+    for run in runs:
+        assert set(run.vibration) == {"disp_nose_x", "acc_front", "acc_rear"}
+        for name, v in run.vibration.items():
+            t = truth[run.run_id]
+            assert v.metrics.rms == pytest.approx(t[f"rms_{name}"], rel=0.02), (run.run_id, name)
+            assert v.metrics.peak_to_peak == pytest.approx(t[f"peak_to_peak_{name}"], rel=0.02), \
+                (run.run_id, name)
 
 
 def test_bearing_defect_lines_are_attached_to_vibration_runs(campaign):

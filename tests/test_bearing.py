@@ -365,6 +365,38 @@ def test_rings_set_at_standstill_wedge_the_balls_at_speed():
     assert spring.axial_displacement_m == pytest.approx(rigid.axial_displacement_m[1:], abs=1e-12)
 
 
+def test_unloaded_ring_at_speed_sits_where_the_groove_geometry_puts_it():
+    """Zero axial force at speed: the centrifugal force holds each ball at the bottom of the outer
+    groove (alpha_o = 0, outer load F_c, Hertz approach delta_o) and the inner race just touches
+    it. Closed form from the groove centres (Harris vol. 1, ch. 2): the inner groove centre lies
+    BD sin(alpha_0) axially and BD cos(alpha_0) radially from the outer one at standstill first
+    contact (BD = r_i + r_o - D); at speed the ball centre is r_o - D/2 + delta_o out from the outer
+    groove centre, r_i - D/2 from the inner one. So the ring stands
+    sqrt((r_i - D/2)^2 - (BD cos(alpha_0) - (r_o - D/2) - delta_o)^2) - BD sin(alpha_0) from
+    its standstill first-contact position: the end play a held ring needs before the balls can
+    lose contact at speed (docs/software-rig.md: why no looseness at speed)."""
+    g = B7007C
+    half_ball = g.ball_diameter_m / 2
+    r_i, r_o = g.inner_groove_radius_m, g.outer_groove_radius_m
+    bd, alpha0 = g.curvature_centre_distance_m, g.free_contact_angle_rad
+    assert g.inner_centre_radius_m - g.outer_centre_radius_m == pytest.approx(bd * np.cos(alpha0))
+    for speed in (5000.0, 10000.0):
+        s = solve(g, speed_rpm=speed, preload_N=0.0)
+        f_c = float(np.asarray(s.contact_load_outer_N).ravel()[0])
+        assert float(np.asarray(s.contact_angle_outer_deg).ravel()[0]) == pytest.approx(0.0, abs=1e-3)
+        gamma = g.ball_diameter_m / g.pitch_diameter_m           # cos(alpha_o) = 1
+        outer = hertz.hertz_constants(
+            hertz.raceway_curvature(g.ball_diameter_m, g.outer_conformity, gamma, inner=False),
+            hertz.effective_modulus(g.youngs_modulus_Pa, g.poisson_ratio))
+        delta_o = (f_c / float(outer.stiffness_constant_N_per_m1_5)) ** (2.0 / 3.0)
+        radial = bd * np.cos(alpha0) - (r_o - half_ball) - delta_o
+        expected = np.sqrt((r_i - half_ball) ** 2 - radial**2) - bd * np.sin(alpha0)
+        # zero force holds anywhere the inner contact is open: the solver stops within a few
+        # nm of the touch (25 nm of ring travel at 5000 rpm is an 8 nm gap at 19 deg)
+        assert float(s.axial_displacement_m) == pytest.approx(expected, abs=0.1e-6), speed
+        assert -38.5e-6 < expected < -36.5e-6                  # about 37.6 um of end play
+
+
 def test_rigid_reference_without_radial_load():
     """Rings set at assembly (standstill, no radial load) keep their axial place under a radial
     load; the default reference (same radial load) instead centres a zero-preload ring."""

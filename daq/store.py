@@ -1154,13 +1154,42 @@ class Signal:
         start, stop, _ = slice(a, b).indices(len(self))
         return self.t_first_s + np.arange(start, max(start, stop)) / self.sample_rate_Hz
 
-    def iter_chunks(self, n_samples: int) -> Iterator[tuple[int, np.ndarray]]:
-        """``(first index, samples)`` in pieces of ``n_samples`` up to the committed end."""
+    def iter_chunks(self, n_samples: int, *, out: np.ndarray | None = None
+                    ) -> Iterator[tuple[int, np.ndarray]]:
+        """``(first index, samples)`` in pieces of ``n_samples`` up to the committed end.
+
+        Without ``out`` every piece is a new array. With ``out`` (a writeable, C-contiguous 1-D
+        array of at least ``n_samples`` elements; another dtype is converted by HDF5) every piece
+        is read into ``out`` and yielded as the view ``out[:m]``: valid until the next piece is
+        asked for, and no allocation per piece (a long record read through one buffer causes no
+        page faults after the first piece)."""
         if n_samples <= 0:
             raise ConfigError(f"iter_chunks: n_samples must be positive, got {n_samples}")
+        if out is not None and not (isinstance(out, np.ndarray) and out.ndim == 1
+                                    and out.size >= n_samples and out.flags.c_contiguous
+                                    and out.flags.writeable):
+            raise ConfigError(f"iter_chunks: out must be a writeable C-contiguous 1-D array of at "
+                              f"least {n_samples} elements")
         n = len(self)
         for first in range(0, n, n_samples):
-            yield first, self[first:first + n_samples]
+            if out is None:
+                yield first, self[first:first + n_samples]
+            else:
+                yield first, self._read_into(first, min(n_samples, n - first), out)
+
+    def _read_into(self, first: int, m: int, out: np.ndarray) -> np.ndarray:
+        """Samples ``first..first+m-1`` into ``out[:m]`` (the low-level read: no selection
+        objects built per call); returns that view."""
+        view = out[:m]
+        try:
+            ds = self._dataset()
+            file_space = ds.id.get_space()
+            file_space.select_hyperslab((first,), (m,))
+            ds.id.read(h5py.h5s.create_simple((m,)), file_space, view)
+        except (OSError, RuntimeError, KeyError) as exc:
+            raise BadFileError(f"{self.run.session.path}: cannot read {self.run.run_id}/"
+                               f"signals/{self.name}: {_one_line(exc)}") from exc
+        return view
 
     def flags_in(self, a: int, b: int) -> int:
         """OR of the commit flags of the blocks overlapping samples ``[a, b)``."""

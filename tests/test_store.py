@@ -277,6 +277,26 @@ def test_random_block_sizes_read_back_bit_exact(tmp_path_factory, sizes, seed, s
     assert validate(path) == []
 
 
+def test_iter_chunks_into_one_buffer(session_path):
+    """``iter_chunks(n, out=buf)``: the same samples as the new-array pieces, each a view of
+    ``buf``; another dtype is converted; a buffer that cannot hold a piece is refused."""
+    path, force, _ = session_path
+    with open_session(path) as s:
+        f = s.run("run-0001").signals["force"]
+        buf = np.empty(1200, np.float32)
+        pieces = [(a, x.copy(), np.shares_memory(x, buf)) for a, x in f.iter_chunks(1200, out=buf)]
+        assert [p[0] for p in pieces] == [0, 1200, 2400, 3600, 4800]
+        assert all(p[2] for p in pieces) and pieces[-1][1].size == 200
+        assert np.concatenate([p[1] for p in pieces]).tobytes() == force.tobytes()
+        wide = np.empty(1000)
+        got = np.concatenate([x.copy() for _, x in f.iter_chunks(999, out=wide)])
+        assert got.dtype == np.float64 and np.array_equal(got, force.astype(np.float64))
+        for bad in (np.empty(1199, np.float32), np.empty((2, 1200), np.float32),
+                    np.empty(2400, np.float32)[::2]):
+            with pytest.raises(ConfigError, match="out must be"):
+                next(f.iter_chunks(1200, out=bad))
+
+
 def test_phantom_block_beyond_commit_log(session_path):
     """A hand-made file: a block of zeros after the last committed one (what a crash leaves)."""
     path, force, _ = session_path
@@ -291,6 +311,7 @@ def test_phantom_block_beyond_commit_log(session_path):
         assert sig[5000:6000].size == 0
         assert sig.times(0, None).size == 5000
         assert sum(len(c) for _, c in sig.iter_chunks(999)) == 5000
+        assert sum(len(c) for _, c in sig.iter_chunks(999, out=np.empty(999, sig[:0].dtype))) == 5000
         assert any("1000 samples beyond the commit log" in w for w in s.warnings)
     problems = validate(path)
     assert len(problems) == 1 and problems[0].startswith("/runs/run-0001/signals/force: 6000")

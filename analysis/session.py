@@ -374,9 +374,11 @@ def _analyze_vibration(run, settings: AnalysisSettings, warnings: list[str],
         def progress(fraction: float, message: str) -> None:
             done[sig.name] = fraction * n
 
+        # one read buffer per signal: each chunk is consumed before the next is read into it
+        buffer = np.empty(settings.chunk_samples, sig[:0].dtype)
         try:
             metrics = vibration_metrics(
-                (x for _, x in sig.iter_chunks(settings.chunk_samples)), sig.sample_rate_Hz,
+                (x for _, x in sig.iter_chunks(settings.chunk_samples, out=buffer)), sig.sample_rate_Hz,
                 n_samples=n, quantity=sig.role, t_first_s=sig.t_first_s,
                 speed_rpm=run.speed_rpm, velocity_band_Hz=settings.velocity_band_Hz,
                 zone_boundaries_m_per_s=settings.zone_boundaries_m_per_s, callback=progress)

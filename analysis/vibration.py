@@ -35,12 +35,13 @@ References: P. D. Welch, IEEE Trans. Audio Electroacoust. 15 (1967) 70-73; ISO 2
 """
 from __future__ import annotations
 
+import cmath
 import functools
 from collections.abc import Iterable, Iterator
 from dataclasses import dataclass, field
 
 import numpy as np
-import scipy.fft
+import scipy.fftpack
 
 from rigsim.errors import AnalysisError
 
@@ -158,7 +159,10 @@ class WelchAccumulator:
     of a chunk in one 2-D transform, and the per-segment mean is removed in the frequency domain
     -- ``FFT(w (x - m)) = FFT(w x) - m FFT(w)``, where the periodic Hann window's transform has
     two nonzero bins of the one-sided spectrum -- from sums over steps (half segments or
-    segments), which a caller that has them already passes in (``piece_sums``).
+    segments), which a caller that has them already passes in (``piece_sums``). The transform
+    is pocketfft's real FFT (the one behind ``scipy.fft.rfft``; bit-identical values) in place,
+    in the half-complex layout ``[Re X0, Re X1, Im X1, ..., Re X(N/2)]`` of ``scipy.fftpack.rfft``:
+    no output array per chunk, hence no page faults for it.
     """
 
     def __init__(self, sample_rate_Hz: float, nperseg: int, overlap: float = 0.5) -> None:
@@ -173,12 +177,12 @@ class WelchAccumulator:
         window_spectrum = np.fft.rfft(self.window)
         significant = np.flatnonzero(np.abs(window_spectrum) > 1e-9 * abs(window_spectrum[0]))
         self._mean_spectrum = window_spectrum[:significant.max() + 1]
+        self._mean_packed = _half_complex(self._mean_spectrum[None, :], self.nperseg)[0]
         self._windows = {np.float64: self.window, np.float32: self.window.astype(np.float32)}
         self._scratch = np.zeros((0, self.nperseg))
         self._tail = np.zeros(0)
         self._tail_sums: np.ndarray | None = np.zeros(0)   # sums of the tail's steps, if known
         self._power = np.zeros(self.nperseg // 2 + 1)
-        self._last_spectra: np.ndarray | None = None
         self.n_segments = 0
 
     def update(self, x: np.ndarray, piece_sums: np.ndarray | None = None) -> None:
@@ -195,7 +199,8 @@ class WelchAccumulator:
         n_seg = (data.size - N) // step + 1
         if (piece_sums is not None and self._tail_sums is not None
                 and self._tail.size == self._tail_sums.size * step):
-            sums = np.concatenate((self._tail_sums, piece_sums))
+            sums = (np.concatenate((self._tail_sums, piece_sums)) if self._tail_sums.size
+                    else piece_sums)
         else:
             sums = data[:data.size // step * step].reshape(-1, step).sum(axis=1, dtype=np.float64)
         if step == N:
@@ -205,16 +210,12 @@ class WelchAccumulator:
             seg_mean = (sums[:n_seg] + sums[1:n_seg + 1]) / N
             segments = np.lib.stride_tricks.sliding_window_view(data, N)[::step][:n_seg]
         windowed = np.multiply(segments, self._windows[dtype], out=self._buffer(n_seg, dtype))
-        spectra = scipy.fft.rfft(windowed, axis=1, overwrite_x=True)
-        nb = self._mean_spectrum.size
-        spectra[:, :nb] -= (seg_mean[:, None] * self._mean_spectrum).astype(spectra.dtype)
+        spectra = scipy.fftpack.rfft(windowed, axis=1, overwrite_x=True)   # in place
+        nb = self._mean_packed.size
+        spectra[:, :nb] -= (seg_mean[:, None] * self._mean_packed).astype(dtype)
         _add_power(spectra, self._power)
-        # kept until the next chunk's transform exists: the allocator then reuses this memory
-        # instead of returning it to the system and faulting it back in (measured: 225 -> 113
-        # page faults per block of 2^17 samples, 15 % less CPU)
-        self._last_spectra = spectra
         self.n_segments += n_seg
-        self._tail = data[n_seg * step:].copy()
+        self._tail = data[n_seg * step:].copy() if data.size > n_seg * step else self._tail[:0]
         self._tail_sums = sums[n_seg:] if self._tail.size == (sums.size - n_seg) * step else None
 
     def _buffer(self, n_seg: int, dtype: type) -> np.ndarray:
@@ -234,15 +235,32 @@ class WelchAccumulator:
         return np.fft.rfftfreq(self.nperseg, 1.0 / self.sample_rate_Hz), G
 
 
-def _add_power(spectra: np.ndarray, total: np.ndarray) -> None:
-    """``total += sum |spectra|^2`` over the rows, in float64: the real and imaginary parts as one
-    real array, squared and summed down groups of 8 rows in the spectra's precision (one pass)."""
-    parts = spectra.view(spectra.real.dtype).reshape(spectra.shape[0], -1)
-    for a in range(0, parts.shape[0], 8):
-        group = parts[a:a + 8]
-        squares = np.einsum("ij,ij->j", group, group).reshape(-1, 2)
-        total += squares[:, 0]
-        total += squares[:, 1]
+def _half_complex(spectra: np.ndarray, n: int) -> np.ndarray:
+    """One-sided spectra (rows, of up to ``n // 2 + 1`` bins; ``n`` even) in the half-complex
+    layout ``[Re X0, Re X1, Im X1, ..., Re X(n/2)]`` of ``scipy.fftpack.rfft``, as far as given."""
+    bins = spectra.shape[1]
+    out = np.zeros((spectra.shape[0], min(2 * bins - 1, n)))
+    out[:, 0] = spectra[:, 0].real
+    inner = min(bins, n // 2)
+    out[:, 1:2 * inner - 1:2] = spectra[:, 1:inner].real
+    out[:, 2:2 * inner - 1:2] = spectra[:, 1:inner].imag
+    if bins > n // 2:
+        out[:, n - 1] = spectra[:, n // 2].real
+    return out
+
+
+def _add_power(packed: np.ndarray, total: np.ndarray) -> None:
+    """``total += sum |X|^2`` over the rows of half-complex spectra (``[Re X0, Re X1, Im X1, ...,
+    Re X(N/2)]``, N even), in float64: the squares summed down groups of 8 rows in the spectra's
+    precision (one pass), then real and imaginary parts added in float64."""
+    n = packed.shape[1]
+    for a in range(0, packed.shape[0], 8):
+        group = packed[a:a + 8]
+        squares = np.einsum("ij,ij->j", group, group)
+        total[0] += squares[0]
+        total[1:n // 2] += squares[1:n - 1:2]
+        total[1:n // 2] += squares[2:n - 1:2]
+        total[n // 2] += squares[n - 1]
 
 
 def _hann(n: int) -> np.ndarray:
@@ -282,13 +300,15 @@ class Demodulator:
         f, fs = self.frequency_Hz, self.sample_rate_Hz
         cycles = (f * self.t_first_s + f * self.n / fs) % 1.0   # float64: 1e-9 cycle over days
         n_rows = rows.shape[0]
-        total = np.dot(_row_phasors(f, fs, n_rows),
-                       rows[:, 0].astype(np.float64) + 1j * rows[:, 1])
-        rest = np.asarray(x[n_rows * ROW:], dtype=np.float64)
-        if rest.size:
+        # sum_r p_r (c_r + j s_r) with p = the rows' start phasors, as one real 2 x 2 product
+        # [Re p, Im p]^T [c, s] in float64: (M00 - M11) + j (M01 + M10)
+        m = _row_phasor_columns(f, fs, n_rows) @ rows.astype(np.float64)
+        total = complex(m[0, 0] - m[1, 1], m[0, 1] + m[1, 0])
+        if x.size > n_rows * ROW:
+            rest = np.asarray(x[n_rows * ROW:], dtype=np.float64)
             k = n_rows * ROW + np.arange(rest.size)
             total += complex(np.dot(np.exp(-2j * np.pi * ((f * k / fs) % 1.0)), rest))
-        self.total += complex(np.exp(-2j * np.pi * cycles) * total)
+        self.total += cmath.exp(-2j * cmath.pi * cycles) * total
         self.n += x.size
 
 
@@ -299,6 +319,15 @@ def _row_phasors(frequency_Hz: float, sample_rate_Hz: float, n_rows: int) -> np.
     phasors = np.exp(-2j * np.pi * cycles)
     phasors.flags.writeable = False
     return phasors
+
+
+@functools.lru_cache(maxsize=8)
+def _row_phasor_columns(frequency_Hz: float, sample_rate_Hz: float, n_rows: int) -> np.ndarray:
+    """``[Re, Im]`` of :func:`_row_phasors` as a ``2 x n_rows`` float64 array (read-only)."""
+    phasors = _row_phasors(frequency_Hz, sample_rate_Hz, n_rows)
+    columns = np.stack((phasors.real, phasors.imag))
+    columns.flags.writeable = False
+    return columns
 
 
 @functools.lru_cache(maxsize=4)

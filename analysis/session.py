@@ -67,7 +67,7 @@ class AnalysisSettings:
     seed: int = 0
     velocity_band_Hz: tuple[float, float] = (10.0, 1000.0)
     zone_boundaries_m_per_s: tuple[float, float, float] | None = None
-    chunk_samples: int = 1 << 17      # 0.5 MB float32: the stages of a chunk share the CPU cache
+    chunk_samples: int = 1 << 19      # 2 MB float32, one block of analysis.vibration's pass
     from_C: float | None = None
     to_C: float | None = None
 

@@ -48,9 +48,11 @@ from rigsim.errors import AnalysisError
 #: samples of a row: sums of a float32 record are taken over rows in single precision (error
 #: at most ~ROW eps32 = 8e-6 of the deviations' scale, typically 1e-7), then in float64
 ROW = 128
-#: samples of a block of the one pass: 0.5 MB float32, so that a block's stages share the CPU
-#: cache; blocks start at whole Welch steps of the record
-BLOCK = 1 << 17
+#: samples of a block of the one pass (2 MB float32; blocks start at whole Welch steps of the
+#: record): large enough that the ~30 numpy calls per block -- each a release and re-take of
+#: the GIL, contended when two signals run in threads -- cost little per sample (measured, two
+#: threads, buffers reused: 8.3 ns/sample CPU at 2^17, 6.6 at 2^19 and 2^20, 7.2 at 2^21)
+BLOCK = 1 << 19
 
 
 def _dot(a: np.ndarray, b: np.ndarray) -> float:

@@ -1,6 +1,6 @@
 """Benchmark of the analysis: vibration metrics of a long record and the FRF step.
 
-    python benchmarks/bench_analysis.py [--minutes 60] [--hits 20] [--keep DIR]
+    python benchmarks/bench_analysis.py [--minutes 60] [--rounds 2] [--hits 20] [--keep DIR]
 
 Writes, with daq.store, a temporary session holding a 4-channel vibration record at 25.6 kS/s
 (float32; 60 minutes are 1.47 GB) and a second one holding an impact run of 20 hits, then:
@@ -9,8 +9,10 @@ Writes, with daq.store, a temporary session holding a 4-channel vibration record
    four ways (a new array per chunk or one preallocated buffer, chunks of 2^20 or 2^17) -- the
    baseline is the fastest;
 2. computes the vibration metrics (analysis.session.analyze_session) in a subprocess, measuring
-   its wall time and peak resident memory (ru_maxrss); steps 1-2 run twice, the best wall time
-   of each is compared (the largest peak memory is reported);
+   its wall time and peak resident memory (ru_maxrss); steps 1-2 run ``--rounds`` times
+   (default 2), the best wall time of each is compared (the largest peak memory is reported);
+   the load average and the cores two busy processes actually get are printed beside them (the
+   machine is shared: the wall-time ratio assumes two free cores);
 3. times the FRF step (analysis.frf: H1, H2, coherence) beside pyFRF on the same blocks.
 
 Targets: vibration metrics at least half the speed of the plain read (time ratio <= 2), peak
@@ -20,6 +22,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
 import subprocess
 import sys
 import tempfile
@@ -116,6 +119,17 @@ def impact_blocks(n_hits: int):
     return process_hits(force, response, FS, band_Hz=(5.0, 2000.0))
 
 
+def effective_cores(seconds: float = 0.5) -> float:
+    """CPU seconds per wall second that two busy processes get now (2.0 on two free cores)."""
+    code = ("import time\nt = time.perf_counter()\nwhile time.perf_counter() - t < %r: pass\n"
+            "print(time.process_time())" % seconds)
+    t0 = time.perf_counter()
+    procs = [subprocess.Popen([sys.executable, "-c", code], stdout=subprocess.PIPE, text=True)
+             for _ in range(2)]
+    cpu = sum(float(p.communicate()[0]) for p in procs)
+    return cpu / max(time.perf_counter() - t0 - 0.03, seconds)
+
+
 def best_of(fn, repeat: int) -> float:
     times = []
     for _ in range(repeat):
@@ -136,6 +150,8 @@ def run_child(code: str, *args: str) -> dict:
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--minutes", type=float, default=60.0, help="vibration record length")
+    parser.add_argument("--rounds", type=int, default=2, help="rounds of reads + analysis; the "
+                        "best wall time of each is compared")
     parser.add_argument("--hits", type=int, default=20, help="hits of the impact run")
     parser.add_argument("--keep", type=Path, default=None, help="keep the session files here")
     args = parser.parse_args()
@@ -147,10 +163,11 @@ def main() -> None:
         size_GB = vib.stat().st_size / 1e9
         print(f"wrote {args.minutes:g} min x 4 channels at {FS:g} S/s ({n * 4:,} samples, "
               f"{size_GB:.2f} GB) in {time.perf_counter() - t0:.1f} s")
-        reads, analyses = [], []
-        for _ in range(2):   # two rounds, reads then analysis: the best of each (shared machine)
+        reads, analyses, cores = [], [], [effective_cores()]
+        for _ in range(max(1, args.rounds)):   # reads then analysis: the best of each (shared machine)
             reads += [run_child(PLAIN_READ, str(vib), way, str(n_read)) for way, n_read in READ_WAYS]
             analyses.append(run_child(CHILD, str(vib)))
+        cores.append(effective_cores())
         metrics = min(analyses, key=lambda m: m["wall_s"])
         metrics["peak_MB"] = max(m["peak_MB"] for m in analyses)
         assert all(r["samples"] == 4 * n for r in reads), "the plain read missed samples"
@@ -170,6 +187,8 @@ def main() -> None:
               f"{'met' if ratio <= 2.0 else 'NOT met'})")
         print(f"  peak memory {metrics['peak_MB']:.0f} MB  (target < 300 MB: "
               f"{'met' if metrics['peak_MB'] < 300 else 'NOT met'})")
+        print(f"  machine: load average {os.getloadavg()[0]:.2f}; two busy processes got "
+              f"{cores[0]:.2f} / {cores[1]:.2f} cores before / after the rounds")
 
     import pyFRF
 

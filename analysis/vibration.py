@@ -66,12 +66,24 @@ def _working_dtype(x: np.ndarray) -> type:
     return np.float32 if x.dtype == np.float32 else np.float64
 
 
+#: rows of one BLAS product in :func:`_row_products`: OpenBLAS runs a product of 2048 x 128 x 3
+#: single-threaded and one of 4096 rows on all cores, whose threads then spin against the other
+#: signal's thread (measured without OPENBLAS_NUM_THREADS=1: twice the CPU time)
+ROWS_PER_PRODUCT = 2048
+
+
 def _row_products(d: np.ndarray, table: np.ndarray) -> np.ndarray:
     """The whole rows of ``ROW`` samples of ``d`` times ``table`` (``ROW x k``, d's dtype):
-    ``(n_rows, k)``. One matrix product does the row sums and the 1x demodulation in one pass
-    (a BLAS product of this size runs single-threaded)."""
+    ``(n_rows, k)``. One matrix product (per ``ROWS_PER_PRODUCT`` rows, each single-threaded)
+    does the row sums and the 1x demodulation in one pass."""
     n_rows = d.size // ROW
-    return d[:n_rows * ROW].reshape(n_rows, ROW) @ table
+    rows = d[:n_rows * ROW].reshape(n_rows, ROW)
+    if n_rows <= ROWS_PER_PRODUCT:
+        return rows @ table
+    out = np.empty((n_rows, table.shape[1]), np.result_type(d, table))
+    for a in range(0, n_rows, ROWS_PER_PRODUCT):
+        np.matmul(rows[a:a + ROWS_PER_PRODUCT], table, out=out[a:a + ROWS_PER_PRODUCT])
+    return out
 
 
 @functools.lru_cache(maxsize=8)

@@ -105,3 +105,45 @@ def test_contrast_rig_vibration_hardly_changes():
     for speed in (5000.0, 10000.0):
         change = v[(speed, 40.0)]["rms_disp_nose_x"] / v[(speed, 20.0)]["rms_disp_nose_x"] - 1
         assert abs(change) < 0.03, (speed, change)
+
+
+def _bearing_radial_stiffness(physics, temperature_C: float, speed_rpm: float) -> float:
+    return physics.condition(temperature_C, speed_rpm).radial_stiffness_N_per_m
+
+
+def test_the_bound_on_the_vibration_fall_that_the_stiffness_rise_allows():
+    """docs/software-rig.md, "a bound": far below the first mode a nose unbalance sees the static
+    nose compliance, so the running fall is s_r (1 - 1/g_r) with s the bearings' share of that
+    compliance and g their stiffness ratio 40 C / 20 C; with the hammer's rise held at the
+    paper's +6 % per 20 K the fall cannot pass about 20 %, far from the paper's 61-65 %."""
+    rig = Rig.from_file(RIGS / "default.toml", seed=0)
+    ph = rig._physics
+    z = rig._d.hammer_z_m
+
+    def nose_compliance(k_bearing):
+        return 1.0 / ph.rotor(k_bearing).static_stiffness(z)
+
+    rigid = nose_compliance(1e15)                     # shaft and housing alone
+    k = {(n, T): _bearing_radial_stiffness(ph, T, n) for n in (0.0, 5000.0, 10000.0)
+         for T in (20.0, 40.0)}
+    share = {n: 1.0 - rigid / nose_compliance(k[(n, 20.0)]) for n in (0.0, 5000.0, 10000.0)}
+    g = {n: k[(n, 40.0)] / k[(n, 20.0)] for n in (0.0, 5000.0, 10000.0)}
+    # the closed form of two springs in series reproduces the rotor's compliance change
+    for n in (0.0, 5000.0, 10000.0):
+        fall = 1.0 - nose_compliance(k[(n, 40.0)]) / nose_compliance(k[(n, 20.0)])
+        rho = k[(0.0, 20.0)] / k[(n, 20.0)]
+        s_r = share[0.0] * rho / (1.0 + share[0.0] * (rho - 1.0))
+        assert s_r == pytest.approx(share[n], rel=0.02), n
+        assert fall == pytest.approx(share[n] * (1.0 - 1.0 / g[n]), rel=0.02), n
+    assert g[0.0] == pytest.approx(1.38, abs=0.01) and share[0.0] == pytest.approx(0.33, abs=0.01)
+    # the harmonic balance (weight, nonlinear supports, runout) stays inside the quasi-static fall
+    v = _vibration_change("default.toml")
+    for n in (5000.0, 10000.0):
+        simulated = 1.0 - v[(n, 40.0)]["rms_disp_nose_x"] / v[(n, 20.0)]["rms_disp_nose_x"]
+        assert simulated < share[n] * (1.0 - 1.0 / g[n]) + 0.02, n
+    # the paper's own stiffness rise, +6 % per 20 K (2.0e4 N/m per C on 6.67e6 N/m), fixes s_0
+    s0 = 0.06 / (1.0 - 1.0 / g[0.0])
+    for n in (5000.0, 10000.0):
+        rho = k[(0.0, 20.0)] / k[(n, 20.0)]
+        s_r = s0 * rho / (1.0 + s0 * (rho - 1.0))
+        assert s_r * (1.0 - 1.0 / g[n]) < 0.25, n            # paper: 0.61-0.65

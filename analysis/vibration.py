@@ -27,9 +27,10 @@ run over rows of ``ROW`` samples in single precision, then in float64), a float6
 float64. Per block: ``d = x - x[0]``; one matrix product of ``d``'s rows with ``[1, cos, -sin]``
 gives the row sums (moments, Welch segment means) and the 1x demodulation; ``sum d^2`` per row;
 minimum and maximum of ``x`` (exact); the Welch segments windowed into a reused buffer and
-transformed in one 2-D call; their power summed in groups of 8 segments. A float32 record agrees
-with float64 numpy/scipy to about 1e-7 (tested: RMS to 1e-6, PSD to 1e-5 of its peak, 1x phase
-to 1e-4 degree); the velocity RMS reuses the Welch PSD (no second transform: it is its definition).
+transformed there, in place, in one 2-D call; their power summed in groups of 8 segments. A
+float32 record agrees with float64 numpy/scipy to about 1e-7 (tested: RMS to 1e-6, PSD to 1e-5
+of its peak, 1x phase to 1e-4 degree); the velocity RMS reuses the Welch PSD (no second
+transform: it is its definition).
 
 References: P. D. Welch, IEEE Trans. Audio Electroacoust. 15 (1967) 70-73; ISO 20816-1:2016.
 """

@@ -1244,6 +1244,7 @@ def repair(path: str | os.PathLike) -> list[str]:
     4. cut series whose ``t_s`` and ``value`` differ in length to the shorter;
     5. mark runs and the session without exit_status as ``"fail"``, reason
        ``"recorder died; repaired"``; a run's missing ``t_end_s`` becomes the end of its data;
+       a ``/truth`` left without its ``runs`` group gets an empty one;
     6. append the list of actions to the file attribute ``repair_log`` (JSON list).
     Returns ``[]`` and writes nothing when the file needed nothing. Never run it on a file a
     recorder is still writing.
@@ -1273,6 +1274,10 @@ def repair(path: str | os.PathLike) -> list[str]:
                 g["t_s"].resize((n,))
                 g["value"].resize((n,))
                 actions.append(f"/series/{name}: cut t_s and value to {n} samples")
+        if "truth" in f and "runs" not in f["truth"]:
+            # killed between creating /truth and /truth/runs (write_truth, between runs)
+            f["truth"].create_group("runs")
+            actions.append("/truth: no runs group (the writer died creating it); created it empty")
         if "exit_status" not in f.attrs:
             f.attrs["exit_status"] = "fail"
             f.attrs["reason"] = REPAIRED_REASON

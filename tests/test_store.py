@@ -324,6 +324,22 @@ def test_phantom_block_beyond_commit_log(session_path):
         assert log[0]["actions"] == actions
 
 
+def test_truth_group_without_runs_is_repaired(session_path):
+    """A writer killed inside write_truth, between creating /truth and /truth/runs (seen once in
+    the SIGKILL trials): validate names it, repair adds the empty group and says so."""
+    path = session_path[0]
+    with h5py.File(path, "r+") as f:
+        if "truth" in f:
+            del f["truth"]
+        f.create_group("truth")
+    assert validate(path) == ["/truth/runs: missing"]
+    actions = repair(path)
+    assert actions == ["/truth: no runs group (the writer died creating it); created it empty"]
+    assert validate(path) == []
+    with open_session(path) as s:
+        assert s.truth("run-0001") is None
+
+
 def test_repair_leaves_other_hdf5_files_alone(tmp_path):
     path, copy = tmp_path / "other.h5", tmp_path / "other-open.h5"
     with h5py.File(path, "w", libver="latest") as f:

@@ -21,6 +21,7 @@ memory under 300 MB whatever the record length, FRF no slower than pyFRF (ratio 
 from __future__ import annotations
 
 import argparse
+import contextlib
 import json
 import os
 import subprocess
@@ -153,11 +154,16 @@ def main() -> None:
     parser.add_argument("--rounds", type=int, default=2, help="rounds of reads + analysis; the "
                         "best wall time of each is compared")
     parser.add_argument("--hits", type=int, default=20, help="hits of the impact run")
-    parser.add_argument("--keep", type=Path, default=None, help="keep the session files here")
+    parser.add_argument("--keep", type=Path, default=None,
+                        help="write the session files into this folder and keep them")
     args = parser.parse_args()
 
-    with tempfile.TemporaryDirectory(dir=args.keep) as tmp:
+    if args.keep is not None:
+        args.keep.mkdir(parents=True, exist_ok=True)
+    with (contextlib.nullcontext(str(args.keep)) if args.keep is not None
+          else tempfile.TemporaryDirectory()) as tmp:
         vib = Path(tmp) / "vibration.h5"
+        vib.unlink(missing_ok=True)            # a kept one from an earlier run is written anew
         t0 = time.perf_counter()
         n = write_vibration_session(vib, args.minutes)
         size_GB = vib.stat().st_size / 1e9
@@ -208,7 +214,7 @@ def main() -> None:
     print(f"  analysis.frf           {1e3 * ours:8.2f} ms")
     print(f"  time ratio ours / pyFRF = {ours / ref:.2f}  (target <= 1.0: "
           f"{'met' if ours <= ref else 'NOT met'})")
-    print("\n(the machine is shared: figures taken under load)")
+    print("\n(figures depend on the machine and its load: see the load average above)")
 
 
 if __name__ == "__main__":

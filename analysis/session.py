@@ -343,8 +343,10 @@ def _analyze_impact(run, settings: AnalysisSettings, warnings: list[str]) -> Imp
 
 
 #: signals of a vibration run analysed at once, each in its own thread: h5py releases the GIL
-#: while it reads and numpy, BLAS and scipy.fft while they compute, so on two cores one signal's
-#: reading and transforms overlap another's (the metrics of a signal do not depend on it)
+#: while it reads and numpy, BLAS, scipy.fft and analysis._kernels while they compute, so on two
+#: cores one signal's reading and transforms overlap another's (the metrics of a signal do not
+#: depend on it). Worker processes instead of threads measured 3-5 % faster on two cores -- not
+#: worth a fork per run, nor the memory of a second interpreter.
 VIBRATION_THREADS = 2
 
 
@@ -381,7 +383,8 @@ def _analyze_vibration(run, settings: AnalysisSettings, warnings: list[str],
                 (x for _, x in sig.iter_chunks(settings.chunk_samples, out=buffer)), sig.sample_rate_Hz,
                 n_samples=n, quantity=sig.role, t_first_s=sig.t_first_s,
                 speed_rpm=run.speed_rpm, velocity_band_Hz=settings.velocity_band_Hz,
-                zone_boundaries_m_per_s=settings.zone_boundaries_m_per_s, callback=progress)
+                zone_boundaries_m_per_s=settings.zone_boundaries_m_per_s, overwrite_chunks=True,
+                callback=progress)
             notes[sig.name] += [f"{run.run_id}/{sig.name}: {w}" for w in metrics.warnings]
         except AnalysisError as exc:
             metrics = None

@@ -32,12 +32,18 @@ float32 record agrees with float64 numpy/scipy to about 1e-7 (tested: RMS to 1e-
 of its peak, 1x phase to 1e-4 degree); the velocity RMS reuses the Welch PSD (no second
 transform: it is its definition).
 
+Where the install built it, a compiled kernel (``analysis/_kernels.c``) does a block's
+deviations, row products, ``sum d^2``, min, max and window in one loop, and the power in a
+second (see :func:`_fused_block`); it agrees with the numpy pass to float32 rounding of the row
+sums (tested both ways). ``BEARING_RIG_NO_KERNEL=1`` in the environment chooses numpy.
+
 References: P. D. Welch, IEEE Trans. Audio Electroacoust. 15 (1967) 70-73; ISO 20816-1:2016.
 """
 from __future__ import annotations
 
 import cmath
 import functools
+import os
 from collections.abc import Iterable, Iterator
 from dataclasses import dataclass, field
 
@@ -45,6 +51,15 @@ import numpy as np
 import scipy.fftpack
 
 from rigsim.errors import AnalysisError
+
+#: the fused passes in C (``analysis/_kernels.c``; setup.py builds it where a compiler is at
+#: hand); without it, or with BEARING_RIG_NO_KERNEL=1 in the environment, numpy does the same
+try:
+    from analysis import _kernels
+except ImportError:   # pragma: no cover - depends on the install
+    _kernels = None
+if os.environ.get("BEARING_RIG_NO_KERNEL", "") not in ("", "0"):
+    _kernels = None
 
 #: samples of a row: sums of a float32 record are taken over rows in single precision (error
 #: at most ~ROW eps32 = 8e-6 of the deviations' scale, typically 1e-7), then in float64
@@ -141,8 +156,8 @@ class RunningMoments:
         self.mean += delta * n_b / n
         self.m2 += m2_b + delta * delta * self.n * n_b / n
         self.n = n
-        self.minimum = min(self.minimum, minimum)
-        self.maximum = max(self.maximum, maximum)
+        self.minimum = float(np.minimum(self.minimum, minimum))   # NaN propagates, as in numpy
+        self.maximum = float(np.maximum(self.maximum, maximum))
 
     def update(self, x: np.ndarray) -> np.ndarray:
         """Merge a chunk; returns ``x - reference`` (working precision) for reuse."""
@@ -224,20 +239,44 @@ class WelchAccumulator:
         else:
             seg_mean = (sums[:n_seg] + sums[1:n_seg + 1]) / N
             segments = np.lib.stride_tricks.sliding_window_view(data, N)[::step][:n_seg]
-        windowed = np.multiply(segments, self._windows[dtype], out=self._buffer(n_seg, dtype))
-        spectra = scipy.fftpack.rfft(windowed, axis=1, overwrite_x=True)   # in place
-        nb = self._mean_packed.size
-        spectra[:, :nb] -= (seg_mean[:, None] * self._mean_packed).astype(dtype)
-        _add_power(spectra, self._power)
-        self.n_segments += n_seg
+        windowed = np.multiply(segments, self._windows[dtype], out=self.buffer(n_seg, dtype))
+        self._transform_and_add(windowed, seg_mean)
         self._tail = data[n_seg * step:].copy() if data.size > n_seg * step else self._tail[:0]
         self._tail_sums = sums[n_seg:] if self._tail.size == (sums.size - n_seg) * step else None
 
-    def _buffer(self, n_seg: int, dtype: type) -> np.ndarray:
-        """Scratch for the windowed segments, reused between chunks."""
+    @property
+    def takes_windowed(self) -> bool:
+        """Whether :meth:`update_windowed` may be called now: segments without overlap and no
+        samples of an unfinished segment waiting."""
+        return self.step == self.nperseg and self._tail.size == 0
+
+    def update_windowed(self, windowed: np.ndarray, segment_sums: np.ndarray) -> None:
+        """Add whole segments the caller has windowed already (``windowed``: ``(n_seg,
+        nperseg)``, rows of ``x * window``, transformed in place; ``segment_sums``: float64 sums
+        of ``x`` over each segment). Only while :attr:`takes_windowed`."""
+        if not self.takes_windowed:
+            raise AnalysisError("Welch: windowed segments need no overlap and no pending samples")
+        self._transform_and_add(windowed, np.asarray(segment_sums) / self.nperseg)
+
+    def _transform_and_add(self, windowed: np.ndarray, seg_mean: np.ndarray) -> None:
+        """Transform windowed segments in place, remove each one's mean in the frequency
+        domain and add their power."""
+        spectra = scipy.fftpack.rfft(windowed, axis=1, overwrite_x=True)   # in place
+        nb = self._mean_packed.size
+        spectra[:, :nb] -= (seg_mean[:, None] * self._mean_packed).astype(spectra.dtype)
+        _add_power(spectra, self._power)
+        self.n_segments += windowed.shape[0]
+
+    def buffer(self, n_seg: int, dtype: type) -> np.ndarray:
+        """Scratch for ``n_seg`` windowed segments, reused between chunks (valid until the next
+        call)."""
         if self._scratch.dtype != dtype or self._scratch.shape[0] < n_seg:
             self._scratch = np.empty((n_seg, self.nperseg), dtype)
         return self._scratch[:n_seg]
+
+    def window_in(self, dtype: type) -> np.ndarray:
+        """The window in ``dtype`` (float32 or float64; read-only use)."""
+        return self._windows[dtype]
 
     def psd(self) -> tuple[np.ndarray, np.ndarray]:
         """``(frequencies_Hz, G)``, one-sided density in unit^2/Hz."""
@@ -267,8 +306,12 @@ def _half_complex(spectra: np.ndarray, n: int) -> np.ndarray:
 def _add_power(packed: np.ndarray, total: np.ndarray) -> None:
     """``total += sum |X|^2`` over the rows of half-complex spectra (``[Re X0, Re X1, Im X1, ...,
     Re X(N/2)]``, N even), in float64: the squares summed down groups of 8 rows in the spectra's
-    precision (one pass), then real and imaginary parts added in float64."""
+    precision (one pass), then real and imaginary parts added in float64 (in C where the kernel
+    is built: the same sums in the same order, bit-identical)."""
     n = packed.shape[1]
+    if _kernels is not None and packed.dtype == np.float32 and packed.flags.c_contiguous:
+        _kernels.add_power(packed, n, total)
+        return
     for a in range(0, packed.shape[0], 8):
         group = packed[a:a + 8]
         squares = np.einsum("ij,ij->j", group, group)
@@ -439,7 +482,7 @@ def vibration_metrics(chunks: Iterable[np.ndarray], sample_rate_Hz: float, *, n_
                       velocity_band_Hz: tuple[float, float] = (10.0, 1000.0),
                       zone_boundaries_m_per_s: tuple[float, float, float] | None = None,
                       nperseg: int | None = None, overlap: float | None = None,
-                      callback=None) -> SignalVibration:
+                      overwrite_chunks: bool = False, callback=None) -> SignalVibration:
     """All metrics of one signal from its chunks, in one pass (see the module doc).
 
     ``chunks`` yields 1-D arrays in order (e.g. ``(x for _, x in sig.iter_chunks(n))``);
@@ -448,7 +491,10 @@ def vibration_metrics(chunks: Iterable[np.ndarray], sample_rate_Hz: float, *, n_
     ``overlap`` of the Welch segments: ``None`` takes 50 % for records shorter than 256
     segments and none for longer ones, where overlap would double the transform work for a
     variance gain nobody can see over hundreds of averages (and does not change the expected
-    PSD, hence the velocity RMS). ``callback(fraction_done, message)`` is called after every chunk.
+    PSD, hence the velocity RMS). ``overwrite_chunks=True`` lets the pass use the chunks' own
+    memory as scratch (as ``overwrite_x`` in scipy: the caller's arrays are destroyed; a chunk
+    read into a buffer is then windowed and transformed where it lies, saving a 2 MB stream per
+    block). ``callback(fraction_done, message)`` is called after every chunk.
     """
     if n_samples < 2:
         raise AnalysisError(f"record of {n_samples} samples: nothing to analyse")
@@ -467,18 +513,24 @@ def vibration_metrics(chunks: Iterable[np.ndarray], sample_rate_Hz: float, *, n_
     scratch = np.zeros(0)      # x - reference of a block, reused (no page faults per block)
     for x in _blocks(chunks, block):
         dtype = _working_dtype(x)
-        if scratch.dtype != dtype or scratch.size < x.size:
-            scratch = np.empty(x.size, dtype)
-        d = moments.deviations(x, out=scratch[:x.size])
         if dtype not in tables:
             columns = [_ones_column(dtype)] + ([demod.table(dtype)] if demod else [])
             tables[dtype] = np.ascontiguousarray(np.hstack(columns))
-        rows = _row_products(d, tables[dtype])
-        moments.merge(d.size, *_sums(d, rows[:, 0]), float(np.minimum.reduce(x)),
-                      float(np.maximum.reduce(x)))
-        welch.update(x, _piece_sums(rows[:, 0], welch.step, moments.reference) if aligned else None)
-        if demod is not None:
-            demod.update(d, rows[:, 1:])
+        if _fused(x, welch):
+            rows = _fused_block(x, moments, welch, tables[dtype], overwrite_chunks)
+            if demod is not None:   # whole rows: the demodulator needs only their products
+                demod.update(x, rows[:, 1:])
+        else:
+            if scratch.dtype != dtype or scratch.size < x.size:
+                scratch = np.empty(x.size, dtype)
+            d = moments.deviations(x, out=scratch[:x.size])
+            rows = _row_products(d, tables[dtype])
+            moments.merge(d.size, *_sums(d, rows[:, 0]), float(np.minimum.reduce(x)),
+                          float(np.maximum.reduce(x)))
+            welch.update(x, _piece_sums(rows[:, 0], welch.step, moments.reference)
+                         if aligned else None)
+            if demod is not None:
+                demod.update(d, rows[:, 1:])
         if callback is not None:
             callback(min(moments.n / n_samples, 1.0), "")
     freqs, G = welch.psd()
@@ -507,6 +559,36 @@ def vibration_metrics(chunks: Iterable[np.ndarray], sample_rate_Hz: float, *, n_
         if zone_boundaries_m_per_s is not None:
             result.velocity_zone = zone(result.velocity_rms_m_per_s, zone_boundaries_m_per_s)
     return result
+
+
+def _fused(x: np.ndarray, welch: WelchAccumulator) -> bool:
+    """Whether a block goes through the compiled pass: float32, whole segments without overlap
+    and none pending (every block of a long record but perhaps its last)."""
+    return (_kernels is not None and x.dtype == np.float32 and x.flags.c_contiguous
+            and x.size > 0 and x.size % welch.nperseg == 0 and welch.nperseg % ROW == 0
+            and welch.takes_windowed)
+
+
+def _fused_block(x: np.ndarray, moments: RunningMoments, welch: WelchAccumulator,
+                 table: np.ndarray, overwrite: bool) -> np.ndarray:
+    """One block in the compiled pass (``analysis/_kernels.c``): the same quantities as the
+    numpy branch of :func:`vibration_metrics` -- ``d = x - reference`` in float32, its row
+    products with ``table``, ``sum d^2`` over rows in float32 then float64, min and max of ``x``,
+    the windowed segments (over ``x`` itself if ``overwrite``) -- in one loop, then the
+    transform and the power. Returns the row products."""
+    if moments.reference is None:
+        moments.reference = float(x[0])
+    n_seg = x.size // welch.nperseg
+    windowed = (x.reshape(n_seg, welch.nperseg) if overwrite and x.flags.writeable
+                else welch.buffer(n_seg, np.float32))
+    rows = np.empty((x.size // ROW, table.shape[1]), np.float32)
+    sum_d2, minimum, maximum = _kernels.block_pass(
+        x, moments.reference, np.ascontiguousarray(table.T), welch.window_in(np.float32),
+        windowed.reshape(-1), rows)
+    sum_d = float(np.add.reduce(rows[:, 0], dtype=np.float64))
+    moments.merge(x.size, sum_d, sum_d2, minimum, maximum)
+    welch.update_windowed(windowed, _piece_sums(rows[:, 0], welch.nperseg, moments.reference))
+    return rows
 
 
 def _piece_sums(row_sums: np.ndarray, step: int, reference: float) -> np.ndarray:

@@ -7,13 +7,17 @@ Writes, with daq.store, a temporary session holding a 4-channel vibration record
 
 1. reads the four signals with plain h5py, chunk by chunk, all samples into memory, in each of
    four ways (a new array per chunk or one preallocated buffer, chunks of 2^20 or 2^17) -- the
-   baseline is the fastest;
+   baseline is the fastest; the same read with the datasets opened without HDF5's chunk cache
+   (as daq.store's bulk reads are) is printed beside it, with the ratio against it too;
 2. computes the vibration metrics (analysis.session.analyze_session) in a subprocess, measuring
    its wall time and peak resident memory (ru_maxrss); steps 1-2 run ``--rounds`` times
    (default 2), the best wall time of each is compared (the largest peak memory is reported);
    the load average and the cores two busy processes actually get are printed beside them (the
    machine is shared: the wall-time ratio assumes two free cores);
 3. times the FRF step (analysis.frf: H1, H2, coherence) beside pyFRF on the same blocks.
+
+The analysis uses the compiled kernel of analysis.vibration where the install built it;
+``BEARING_RIG_NO_KERNEL=1`` in the environment measures the numpy pass instead.
 
 Targets: vibration metrics at least half the speed of the plain read (time ratio <= 2), peak
 memory under 300 MB whatever the record length, FRF no slower than pyFRF (ratio <= 1).
@@ -39,12 +43,14 @@ import json, resource, sys, time
 t0 = time.perf_counter()
 from analysis.session import AnalysisSettings, analyze_session
 import daq.store, rigsim.bearing    # imported lazily by the analysis: not timed, like `import h5py`
+import analysis.vibration
 base_kB = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
 t1, c1 = time.perf_counter(), time.process_time()
 result = analyze_session(sys.argv[1], AnalysisSettings())
 t2, c2 = time.perf_counter(), time.process_time()
 print(json.dumps({"wall_s": t2 - t1, "cpu_s": c2 - c1, "import_s": t1 - t0, "base_MB": base_kB / 1024,
                   "peak_MB": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024,
+                  "kernel": analysis.vibration._kernels is not None,
                   "rms": {k: v["rms"] for k, v in result.to_dict()["runs"][0]["signals"].items()}}))
 """
 PLAIN_READ = r"""
@@ -67,20 +73,30 @@ def into_buffer(ds, n):                  # low-level read into one preallocated 
         total += m
     return total
 
-read = {"sliced": sliced, "into_buffer": into_buffer}[sys.argv[2]]
+def uncached(group, name):               # the dataset opened without a chunk cache, as the store's bulk reads
+    dapl = h5py.h5p.create(h5py.h5p.DATASET_ACCESS)
+    dapl.set_chunk_cache(0, 0, 1.0)
+    return h5py.Dataset(h5py.h5d.open(group.id, name.encode(), dapl))
+
+way = sys.argv[2]
+read = {"sliced": sliced, "into_buffer": into_buffer, "uncached": into_buffer}[way]
 n = int(sys.argv[3])
 t0, c0 = time.perf_counter(), time.process_time()
 total = 0
 with h5py.File(sys.argv[1], "r") as f:
-    for name, ds in f["runs/run-0001/signals"].items():
-        total += read(ds, n)
+    group = f["runs/run-0001/signals"]
+    for name, ds in group.items():
+        total += read(uncached(group, name) if way == "uncached" else ds, n)
 print(json.dumps({"wall_s": time.perf_counter() - t0, "cpu_s": time.process_time() - c0,
                   "samples": total,
                   "peak_MB": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024}))
 """
-#: the plain reads tried; the baseline is the fastest of them (best of two rounds)
+#: the plain reads tried (h5py's defaults); the baseline is the fastest of them (best of rounds)
 READ_WAYS = [("sliced", 1 << 20), ("sliced", 1 << 17), ("into_buffer", 1 << 20),
              ("into_buffer", 1 << 17)]
+#: shown beside it, not the baseline: the same read with the dataset opened without HDF5's chunk
+#: cache, as daq.store's bulk reads do (one copy per chunk instead of two)
+UNCACHED_READ = ("uncached", 1 << 19)
 
 def write_vibration_session(path: Path, minutes: float) -> int:
     from daq.store import SessionWriter, SignalSpec
@@ -169,9 +185,16 @@ def main() -> None:
         size_GB = vib.stat().st_size / 1e9
         print(f"wrote {args.minutes:g} min x 4 channels at {FS:g} S/s ({n * 4:,} samples, "
               f"{size_GB:.2f} GB) in {time.perf_counter() - t0:.1f} s")
-        reads, analyses, cores = [], [], [effective_cores()]
+        # the kernel writes the file's 1.5 GB back to disk in the background for tens of seconds
+        # after the writer closes it: flushed now, so that no timed read or analysis competes with it
+        t0 = time.perf_counter()
+        with open(vib, "rb") as fh:
+            os.fsync(fh.fileno())
+        print(f"flushed to disk in {time.perf_counter() - t0:.1f} s")
+        reads, uncached, analyses, cores = [], [], [], [effective_cores()]
         for _ in range(max(1, args.rounds)):   # reads then analysis: the best of each (shared machine)
             reads += [run_child(PLAIN_READ, str(vib), way, str(n_read)) for way, n_read in READ_WAYS]
+            uncached.append(run_child(PLAIN_READ, str(vib), *map(str, UNCACHED_READ)))
             analyses.append(run_child(CHILD, str(vib)))
         cores.append(effective_cores())
         metrics = min(analyses, key=lambda m: m["wall_s"])
@@ -181,9 +204,15 @@ def main() -> None:
         read_s, read_cpu = reads[best]["wall_s"], reads[best]["cpu_s"]
         way, n_read = READ_WAYS[best % len(READ_WAYS)]
         ratio = metrics["wall_s"] / read_s
-        print("\nvibration metrics (RMS, p-p, Welch, 1x, velocity RMS) of the whole record")
+        print("\nvibration metrics (RMS, p-p, Welch, 1x, velocity RMS) of the whole record, "
+              + ("with the compiled kernel" if metrics["kernel"] else
+                 "in numpy alone (kernel not built, or BEARING_RIG_NO_KERNEL=1)"))
         print(f"  plain h5py read        {read_s:8.2f} s wall {read_cpu:7.2f} s CPU   peak RSS "
               f"{reads[best]['peak_MB']:5.0f} MB  (fastest way: {way}, chunks of {n_read})")
+        fastest_uncached = min(r["wall_s"] for r in uncached)
+        print(f"  (the same read without HDF5's chunk cache, as the store reads: "
+              f"{fastest_uncached:.2f} s wall; ratio against it "
+              f"{metrics['wall_s'] / fastest_uncached:.2f})")
         print(f"  analysis               {metrics['wall_s']:8.2f} s wall {metrics['cpu_s']:7.2f} s CPU   "
               f"peak RSS {metrics['peak_MB']:5.0f} MB (after imports {metrics['base_MB']:.0f} MB)")
         print(f"  per sample: read {1e9 * read_s / (4 * n):.1f} ns, analysis "

@@ -1,10 +1,13 @@
 """Vibration metrics against closed forms: tones of known amplitude, exact moments, Welch."""
 from __future__ import annotations
 
+import os
+
 import numpy as np
 import pytest
 import scipy.signal
 
+from analysis import vibration
 from analysis.vibration import (
     RunningMoments,
     WelchAccumulator,
@@ -17,6 +20,19 @@ from analysis.vibration import (
 from rigsim.errors import AnalysisError
 
 FS = 25_600.0
+COMPILED = vibration._kernels
+
+
+@pytest.fixture(params=["compiled", "numpy"])
+def pass_kind(request, monkeypatch):
+    """Run a test through the compiled kernel (analysis/_kernels.c) and through numpy alone."""
+    if request.param == "compiled":
+        if COMPILED is None:
+            pytest.skip("analysis._kernels is not built in this install")
+        monkeypatch.setattr(vibration, "_kernels", COMPILED)
+    else:
+        monkeypatch.setattr(vibration, "_kernels", None)
+    return request.param
 
 
 def tones(duration_s: float = 20.0, t_first_s: float = 3.0, seed: int = 0):
@@ -150,7 +166,7 @@ def _reference_metrics(x64: np.ndarray, fs: float, nperseg: int, noverlap: int, 
 
 @pytest.mark.parametrize("overlap, chunk", [(0.0, 1 << 17), (0.0, 50_001), (0.5, 1 << 17),
                                             (0.5, 77_777)])
-def test_float32_record_in_blocks_equals_a_float64_reference(overlap, chunk):
+def test_float32_record_in_blocks_equals_a_float64_reference(overlap, chunk, pass_kind):
     """The single-precision pass (rows of float32 sums, batched float32 transforms, blocks cut
     across chunk boundaries or passed as views) agrees with float64 numpy/scipy to float32
     accuracy, including a large offset, a record that ends inside a row and a segment."""
@@ -197,7 +213,7 @@ def test_float64_record_keeps_double_precision_through_the_blocks():
     assert r.one_x_phase_deg == pytest.approx(np.degrees(1.1) - 90.0, abs=0.1)   # sin = cos - 90
 
 
-def test_session_signals_analysed_in_threads_equal_each_signal_alone(tmp_path):
+def test_session_signals_analysed_in_threads_equal_each_signal_alone(tmp_path, pass_kind):
     """analyze_session runs a vibration run's signals in threads: each signal's metrics equal
     vibration_metrics of that signal read whole, in the store's order, and progress is
     reported from the calling thread only, ending at 1."""
@@ -244,3 +260,85 @@ def test_session_signals_analysed_in_threads_equal_each_signal_alone(tmp_path):
     assert all(main for _, main in calls) and calls[-1][0] == 1.0
     fractions = [f for f, _ in calls]
     assert fractions == sorted(fractions)
+
+
+def test_the_install_built_the_compiled_kernel():
+    """CI sets BEARING_RIG_REQUIRE_KERNEL=1: there the kernel must have been built by the
+    install (setup.py marks it optional, so a failed build would otherwise pass unnoticed)."""
+    if os.environ.get("BEARING_RIG_REQUIRE_KERNEL", "") in ("", "0"):
+        pytest.skip("BEARING_RIG_REQUIRE_KERNEL not set")
+    assert COMPILED is not None, "analysis._kernels was not built by the install"
+
+
+def _record(n: int, seed: int = 7) -> np.ndarray:
+    rng = np.random.default_rng(seed)
+    t = np.arange(n) / FS
+    return (1.5e-3 + 2e-6 * np.cos(2 * np.pi * 83.33 * t + 0.3) + 3e-7 * rng.standard_normal(n)
+            ).astype(np.float32)                       # a probe's gap: offset >> vibration
+
+
+@pytest.mark.skipif(COMPILED is None, reason="analysis._kernels is not built in this install")
+def test_compiled_pass_equals_the_numpy_pass(monkeypatch):
+    """Same record, chunks cut at odd places, through both passes: moments and 1x to float32
+    rounding of the row sums, min and max exactly, the PSD to 1e-6 of its peak."""
+    x = _record(5 * (1 << 17) + 4096 * 7 + 333)
+    chunk = 123_457
+
+    def metrics():
+        return vibration_metrics((x[i:i + chunk] for i in range(0, x.size, chunk)), FS,
+                                 n_samples=x.size, quantity="acceleration", speed_rpm=5000.0,
+                                 nperseg=4096, overlap=0.0)
+
+    compiled = metrics()
+    monkeypatch.setattr(vibration, "_kernels", None)
+    plain = metrics()
+    assert compiled.n_samples == plain.n_samples == x.size
+    assert compiled.peak_to_peak == plain.peak_to_peak == np.ptp(x.astype(np.float64))
+    assert compiled.mean == pytest.approx(plain.mean, rel=1e-9)
+    assert compiled.rms == pytest.approx(plain.rms, rel=1e-6)
+    assert np.max(np.abs(compiled.psd - plain.psd)) < 1e-6 * plain.psd.max()
+    assert compiled.velocity_rms_m_per_s == pytest.approx(plain.velocity_rms_m_per_s, rel=1e-6)
+    assert compiled.one_x_amplitude == pytest.approx(plain.one_x_amplitude, rel=1e-6)
+    assert compiled.one_x_phase_deg == pytest.approx(plain.one_x_phase_deg, abs=1e-4)
+
+
+def test_overwrite_chunks_gives_the_same_result_and_leaves_chunks_alone_without_it(pass_kind):
+    x = _record(4 * (1 << 19) + 1000)
+    chunks = [x[i:i + (1 << 19)].copy() for i in range(0, x.size, 1 << 19)]
+    kept = vibration_metrics(iter(chunks), FS, n_samples=x.size, quantity="displacement",
+                             speed_rpm=5000.0)
+    assert all(np.array_equal(c, x[i << 19:(i + 1) << 19]) for i, c in enumerate(chunks))
+    scratch = vibration_metrics((c.copy() for c in chunks), FS, n_samples=x.size,
+                                quantity="displacement", speed_rpm=5000.0, overwrite_chunks=True)
+    assert scratch.rms == kept.rms and scratch.peak_to_peak == kept.peak_to_peak
+    assert np.array_equal(scratch.psd, kept.psd)
+    assert scratch.one_x_phase_deg == kept.one_x_phase_deg
+
+
+def test_a_nan_sample_makes_rms_and_peak_to_peak_nan(pass_kind):
+    """As numpy's reductions: a NaN in the record is not skipped silently."""
+    x = _record(2 * (1 << 19))
+    x[700_001] = np.nan
+    r = vibration_metrics_array(x, FS, quantity="displacement", speed_rpm=5000.0)
+    assert np.isnan(r.rms) and np.isnan(r.peak_to_peak)
+
+
+@pytest.mark.skipif(COMPILED is None, reason="analysis._kernels is not built in this install")
+def test_the_kernel_refuses_inconsistent_arguments():
+    """Sizes are checked before any memory is touched: a wrong call is an exception."""
+    k = COMPILED
+    x = np.zeros(4096, np.float32)
+    window = np.ones(4096, np.float32)
+    table = np.ones(128, np.float32)
+    rows = np.empty(32, np.float32)
+    assert k.block_pass(x, 0.0, table, window, np.empty(4096, np.float32), rows) == (0, 0, 0)
+    with pytest.raises(ValueError):          # windowed shorter than x
+        k.block_pass(x, 0.0, table, window, np.empty(4095, np.float32), rows)
+    with pytest.raises(ValueError):          # x not whole segments
+        k.block_pass(x[:3968], 0.0, table, window, np.empty(3968, np.float32), rows[:31])
+    with pytest.raises(ValueError):          # rows too short
+        k.block_pass(x, 0.0, table, window, np.empty(4096, np.float32), rows[:31])
+    with pytest.raises(TypeError):           # float64 where float32 is needed
+        k.block_pass(x, 0.0, table, window.astype(np.float64), np.empty(4096, np.float32), rows)
+    with pytest.raises(ValueError):          # odd segment length
+        k.add_power(np.zeros(15, np.float32), 15, np.zeros(8))

@@ -21,8 +21,14 @@ the superblock (and warn), and :func:`repair` clears the flags on disk, truncate
 its commit log and marks what never ended as failed (see :func:`repair`).
 
 A full disk ends the session with exit status "fail" and DiskFullError: the writer keeps
-``reserve_bytes`` free (checked against the disk and RLIMIT_FSIZE) and a small ballast file
-beside the session, so the end attributes still fit; a handle whose flush failed is never
+``reserve_bytes`` free (checked against the disk and RLIMIT_FSIZE) and holds 1 MiB (plus what
+the file may grow between two checks) of disk blocks just past the end of the session file itself (``fallocate`` with FALLOC_FL_KEEP_SIZE:
+the file's size does not change, HDF5's writes past its end land in them), so the end
+attributes still fit even when another process fills the disk at that very moment -- blocks no
+one else can take, where a ballast file deleted to make room could be filled by that process
+first (seen: a damaged root attribute heap). Where the platform or the filesystem cannot
+preallocate, a ballast file ``<name>.reserve`` beside the session is the fallback. A handle
+whose flush failed is never
 closed normally (HDF5 would keep it dirty and crash at exit) -- see
 :meth:`SessionWriter._abandon`.
 """
@@ -184,6 +190,7 @@ class SessionWriter:
         self._last_space_check = 0.0
         self._failing = False
         self._ballast: Path | None = None
+        self._tail: _TailReserve | None = None
 
     # ---- creation ---------------------------------------------------------------------------
     @classmethod
@@ -255,9 +262,20 @@ class SessionWriter:
         return writer
 
     def _lay_ballast(self) -> None:
-        """Hold up to 1 MiB of disk in ``<name>.reserve`` while recording: on a disk that fills
-        up suddenly (another process), deleting it makes room for the end attributes."""
+        """Hold up to 1 MiB of disk for the end of the session while recording: blocks past the
+        end of the session file (:class:`_TailReserve`), else a ballast file ``<name>.reserve``
+        whose deletion makes room on a disk that fills up suddenly (another process)."""
         if self._reserve_bytes <= 0:
+            return
+        # the file grows by up to reserve/4 between two checks (see _account): the tail holds
+        # that much more than the 1 MiB the end of the session may need
+        nbytes = min(self._reserve_bytes, (1 << 20) + self._reserve_bytes // 4)
+        try:
+            self._tail = _TailReserve.lay(self.path, nbytes)
+        except OSError as exc:
+            self._fail_and_raise(exc, "reserving space for the end of the session",
+                                 healthy=True)
+        if self._tail is not None:
             return
         self._ballast = self.path.with_name(self.path.name + ".reserve")
         try:
@@ -272,9 +290,18 @@ class SessionWriter:
                                  healthy=True)
 
     def _drop_ballast(self) -> None:
+        """Make the held space available to the end of the session: the ballast file is
+        deleted; the tail reserve is already where HDF5 will write, and stays until
+        :meth:`_release_tail`."""
         if self._ballast is not None:
             self._ballast.unlink(missing_ok=True)
             self._ballast = None
+
+    def _release_tail(self) -> None:
+        """Give back the reserved blocks past the end of the file, once HDF5 has closed it."""
+        if self._tail is not None:
+            self._tail.release()
+            self._tail = None
 
     # ---- session-level data ---------------------------------------------------------------
     def begin_run(self, kind: str, signals: Sequence[SignalSpec], *, t_start_s: float,
@@ -432,6 +459,7 @@ class SessionWriter:
             self._fail_and_raise(exc, "closing the session")
         self._file = None
         self._closed = True
+        self._release_tail()
 
     def __enter__(self) -> Self:
         return self
@@ -519,6 +547,12 @@ class SessionWriter:
             exc = OSError(errno.ENOSPC, f"only {left} bytes left for {self.path} "
                                         f"(reserve {self._reserve_bytes})")
             self._fail_and_raise(exc, "checking the free space", healthy=True)
+        if self._tail is not None:
+            try:      # the file grew into its reserve: hold as much past its new end again
+                self._tail.top_up()
+            except OSError as exc:
+                self._fail_and_raise(exc, "keeping space for the end of the session",
+                                     healthy=True)
 
     def _fail_and_raise(self, exc: BaseException, doing: str, *, healthy: bool = False) -> None:
         """A write failed: on a full disk, close with "fail" as far as possible, then raise.
@@ -560,12 +594,20 @@ class SessionWriter:
         self._file = None
         self._drop_ballast()
         try:
+            self._write_end_after_failure(run, exit_status, reason)
+        finally:
+            self._release_tail()
+
+    def _write_end_after_failure(self, run, exit_status: str, reason: str) -> None:
+        """The part of :meth:`_abandon` after the handle is gone (nothing here raises)."""
+        try:
             superblock.clear_status_flags(self.path)
             superblock.fix_end_of_file(self.path)
-            if _bytes_left(self.path) < _END_ATTRS_ROOM:
+            room = _bytes_left(self.path) + (self._tail.held() if self._tail else 0)
+            if room < _END_ATTRS_ROOM:
                 return   # a flush failing half-way outside SWMR would corrupt what is there
             f = h5py.File(self.path, "r+", libver=_LIBVER, locking=False)
-        except Exception:  # noqa: BLE001 -- see docstring
+        except Exception:  # noqa: BLE001 -- see _abandon's docstring
             return
         try:
             if run is not None and run.run_id in f["runs"]:
@@ -577,11 +619,11 @@ class SessionWriter:
             f.attrs["exit_status"] = exit_status
             f.attrs["reason"] = _limit(reason, 1000)
             f.close()
-        except Exception:  # noqa: BLE001 -- see docstring
+        except Exception:  # noqa: BLE001 -- see _abandon's docstring
             _discard(f, self.path)
             try:   # the failed attempt wrote nothing but the "open for write" flag: take it back
                 superblock.clear_status_flags(self.path)
-            except Exception:  # noqa: BLE001, S110 -- see docstring
+            except Exception:  # noqa: BLE001, S110 -- see _abandon's docstring
                 pass
 
 
@@ -1260,7 +1302,9 @@ def repair(path: str | os.PathLike) -> list[str]:
     5. mark runs and the session without exit_status as ``"fail"``, reason
        ``"recorder died; repaired"``; a run's missing ``t_end_s`` becomes the end of its data;
        a ``/truth`` left without its ``runs`` group gets an empty one;
-    6. append the list of actions to the file attribute ``repair_log`` (JSON list).
+    6. append the list of actions to the file attribute ``repair_log`` (JSON list);
+    7. give back the disk blocks the dead writer held past the end of the file (its reserve
+       for the end of the session; no byte of the file changes).
     Returns ``[]`` and writes nothing when the file needed nothing. Never run it on a file a
     recorder is still writing.
     """
@@ -1306,7 +1350,17 @@ def repair(path: str | os.PathLike) -> list[str]:
                            f"{_one_line(exc)}") from exc
     finally:
         f.close()
+    if flags:
+        _release_blocks_past_end(path)   # a killed writer's reserve (no byte of the file changes)
     return actions
+
+
+def _release_blocks_past_end(path: Path) -> None:
+    """Free the disk blocks a file holds past its end (a same-size truncate)."""
+    try:
+        os.truncate(path, path.stat().st_size)
+    except OSError:
+        pass   # they stay allocated to the file, nothing else: not worth failing a repair
 
 
 def _repair_run(g: h5py.Group, where: str) -> list[str]:
@@ -1824,6 +1878,78 @@ def _is_disk_full(exc: BaseException) -> bool:
     text = str(exc)
     return any(s in text for s in ("No space left", "ENOSPC", "File too large", "EFBIG",
                                    "Disk quota exceeded", "errno = 28", "errno = 27"))
+
+
+class _TailReserve:
+    """Disk blocks held just past the end of a file being written (``fallocate`` with
+    FALLOC_FL_KEEP_SIZE, Linux): the file's size does not change and readers see nothing, but a
+    write past the end lands in blocks that are already the file's, so it cannot fail for want
+    of space however full the disk gets. ``top_up`` follows the file's growth; ``release`` gives
+    back what is left (a same-size truncate frees the blocks past the end, on ext4 and tmpfs)."""
+
+    KEEP_SIZE = 0x01   # FALLOC_FL_KEEP_SIZE, linux/falloc.h
+
+    def __init__(self, fd: int, nbytes: int, fallocate) -> None:
+        self._fd = fd
+        self._nbytes = nbytes
+        self._fallocate = fallocate
+
+    @classmethod
+    def lay(cls, path: Path, nbytes: int) -> _TailReserve | None:
+        """Reserve ``nbytes`` past the end of ``path``; None where that cannot be done (not
+        Linux, a filesystem without preallocation). OSError on a full disk."""
+        fallocate = _libc_fallocate()
+        if fallocate is None:
+            return None
+        fd = os.open(path, os.O_RDWR)
+        reserve = cls(fd, nbytes, fallocate)
+        try:
+            reserve.top_up()
+        except OSError as exc:
+            os.close(fd)
+            if exc.errno in (errno.EOPNOTSUPP, errno.ENOSYS, errno.EINVAL):
+                return None
+            raise
+        return reserve
+
+    def top_up(self) -> None:
+        """Hold ``nbytes`` past the file's present end again (blocks held already cost nothing)."""
+        import ctypes
+
+        size = os.fstat(self._fd).st_size
+        if self._fallocate(self._fd, self.KEEP_SIZE, size, self._nbytes) != 0:
+            code = ctypes.get_errno()
+            raise OSError(code, f"fallocate: {os.strerror(code)}")
+
+    def held(self) -> int:
+        """Bytes of blocks past the end, about (the file's allocated blocks beyond its size)."""
+        st = os.fstat(self._fd)
+        return max(0, st.st_blocks * 512 - st.st_size)
+
+    def release(self) -> None:
+        try:
+            os.ftruncate(self._fd, os.fstat(self._fd).st_size)
+        except OSError:
+            pass   # the blocks stay the file's until it is truncated or deleted; nothing is lost
+        finally:
+            os.close(self._fd)
+        # a killed writer leaves them: repair() gives them back (_release_blocks_past_end)
+
+
+def _libc_fallocate():
+    """libc's ``fallocate(fd, mode, offset, len)`` through ctypes, or None (not Linux/glibc)."""
+    import ctypes
+    import sys
+
+    if not sys.platform.startswith("linux"):
+        return None
+    try:
+        fallocate = ctypes.CDLL(None, use_errno=True).fallocate
+    except (OSError, AttributeError):
+        return None
+    fallocate.argtypes = [ctypes.c_int, ctypes.c_int, ctypes.c_int64, ctypes.c_int64]
+    fallocate.restype = ctypes.c_int
+    return fallocate
 
 
 def _bytes_left(path: Path) -> int:

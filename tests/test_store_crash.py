@@ -135,6 +135,8 @@ def test_sigkill_at_a_random_moment(tmp_path, seed):
     with open_session(path) as s:
         assert s.attrs["exit_status"] == "fail"
         assert all(run.exit_status in ("success", "fail") for run in s.runs)
+    st = path.stat()          # the dead writer's reserve past the end was given back
+    assert st.st_blocks * 512 - st.st_size < 64 << 10
 
 
 def test_reader_follows_a_writer_process(tmp_path):
@@ -244,3 +246,32 @@ def test_disk_filled_by_another_process(tmp_path):
         _check_full_disk_session(path, writer, status_written=True)
     finally:
         subprocess.run(["umount", "-l", str(mount)], check=False, capture_output=True)
+
+
+def test_the_end_of_the_session_is_held_past_the_end_of_its_file(tmp_path):
+    """While recording, the writer holds 1 MiB + reserve/4 of disk blocks past the end of the
+    session file (fallocate, KEEP_SIZE: the size stays that of the HDF5 data) and tops it up as
+    the file grows, so at least 1 MiB is held between checks; closing gives them back. No
+    ballast file beside the session."""
+    from daq.store import SessionWriter, SignalSpec, _libc_fallocate
+
+    if _libc_fallocate() is None:
+        pytest.skip("no fallocate here: the ballast file is the fallback")
+    path = tmp_path / "tail.h5"
+
+    def held() -> int:
+        st = path.stat()
+        return st.st_blocks * 512 - st.st_size
+
+    with SessionWriter.create(path, rig={"name": "test"}, reserve_bytes=4 << 20) as w:
+        assert held() >= 2 << 20
+        assert not path.with_name(path.name + ".reserve").exists()
+        run = w.begin_run("vibration", [SignalSpec("acc", "acceleration", "m/s^2", 25_600.0)],
+                          t_start_s=0.0)
+        for _ in range(40):                            # 40 x 256 KiB: the file grows 10 MiB
+            run.append("acc", np.zeros(1 << 16, np.float32))
+        assert path.stat().st_size > 10 << 20
+        assert held() >= 1 << 20                       # topped up at every check
+        run.end(t_end_s=1.0)
+    assert held() < 64 << 10                           # given back
+    assert validate(path) == []

@@ -359,8 +359,10 @@ class Demodulator:
         cycles = (f * self.t_first_s + f * self.n / fs) % 1.0   # float64: 1e-9 cycle over days
         n_rows = rows.shape[0]
         # sum_r p_r (c_r + j s_r) with p = the rows' start phasors, as one real 2 x 2 product
-        # [Re p, Im p]^T [c, s] in float64: (M00 - M11) + j (M01 + M10)
-        m = _row_phasor_columns(f, fs, n_rows) @ rows.astype(np.float64)
+        # [Re p, Im p]^T [c, s] in float64: (M00 - M11) + j (M01 + M10); einsum, not BLAS: a
+        # threaded BLAS spins its threads against the other signals' (3.7x the read's time
+        # instead of 2.4 without OPENBLAS_NUM_THREADS=1, measured)
+        m = np.einsum("ir,rk->ik", _row_phasor_columns(f, fs, n_rows), rows.astype(np.float64))
         total = complex(m[0, 0] - m[1, 1], m[0, 1] + m[1, 0])
         if x.size > n_rows * ROW:
             rest = np.asarray(x[n_rows * ROW:], dtype=np.float64)

@@ -16,8 +16,9 @@
  *   16 lanes, sum_d2 the rows' float32 sums of d^2 added in float64; minimum and maximum of x
  *   (NaN if x holds one, as numpy's reductions).
  *
- * add_power(spectra, total)
- *   spectra   float32[m * N] half-complex rows [Re X0, Re X1, Im X1, ..., Re X(N/2)] (N even)
+ * add_power(spectra, nperseg, total)
+ *   spectra   float32[m * N]: m half-complex rows of N = nperseg (even) numbers,
+ *             [Re X0, Re X1, Im X1, ..., Re X(N/2)]
  *   total     float64[N / 2 + 1], total[k] += sum over rows of |X_k|^2, the squares summed over
  *             groups of 8 rows in float32, then in float64 (as analysis.vibration._add_power).
  */

@@ -513,13 +513,16 @@ def vibration_metrics(chunks: Iterable[np.ndarray], sample_rate_Hz: float, *, n_
     aligned = welch.step % ROW == 0
     tables: dict[type, np.ndarray] = {}
     scratch = np.zeros(0)      # x - reference of a block, reused (no page faults per block)
+    kernel_table = None        # the float32 table transposed, as the compiled pass reads it
     for x in _blocks(chunks, block):
         dtype = _working_dtype(x)
         if dtype not in tables:
             columns = [_ones_column(dtype)] + ([demod.table(dtype)] if demod else [])
             tables[dtype] = np.ascontiguousarray(np.hstack(columns))
         if _fused(x, welch):
-            rows = _fused_block(x, moments, welch, tables[dtype], overwrite_chunks)
+            if kernel_table is None:
+                kernel_table = np.ascontiguousarray(tables[dtype].T)
+            rows = _fused_block(x, moments, welch, kernel_table, overwrite_chunks)
             if demod is not None:   # whole rows: the demodulator needs only their products
                 demod.update(x, rows[:, 1:])
         else:
@@ -572,10 +575,10 @@ def _fused(x: np.ndarray, welch: WelchAccumulator) -> bool:
 
 
 def _fused_block(x: np.ndarray, moments: RunningMoments, welch: WelchAccumulator,
-                 table: np.ndarray, overwrite: bool) -> np.ndarray:
+                 table_T: np.ndarray, overwrite: bool) -> np.ndarray:
     """One block in the compiled pass (``analysis/_kernels.c``): the same quantities as the
     numpy branch of :func:`vibration_metrics` -- ``d = x - reference`` in float32, its row
-    products with ``table``, ``sum d^2`` over rows in float32 then float64, min and max of ``x``,
+    products with the table (given transposed, ``k x ROW`` float32), ``sum d^2`` over rows in float32 then float64, min and max of ``x``,
     the windowed segments (over ``x`` itself if ``overwrite``) -- in one loop, then the
     transform and the power. Returns the row products."""
     if moments.reference is None:
@@ -583,10 +586,9 @@ def _fused_block(x: np.ndarray, moments: RunningMoments, welch: WelchAccumulator
     n_seg = x.size // welch.nperseg
     windowed = (x.reshape(n_seg, welch.nperseg) if overwrite and x.flags.writeable
                 else welch.buffer(n_seg, np.float32))
-    rows = np.empty((x.size // ROW, table.shape[1]), np.float32)
+    rows = np.empty((x.size // ROW, table_T.shape[0]), np.float32)
     sum_d2, minimum, maximum = _kernels.block_pass(
-        x, moments.reference, np.ascontiguousarray(table.T), welch.window_in(np.float32),
-        windowed.reshape(-1), rows)
+        x, moments.reference, table_T, welch.window_in(np.float32), windowed.reshape(-1), rows)
     sum_d = float(np.add.reduce(rows[:, 0], dtype=np.float64))
     moments.merge(x.size, sum_d, sum_d2, minimum, maximum)
     welch.update_windowed(windowed, _piece_sums(rows[:, 0], welch.nperseg, moments.reference))

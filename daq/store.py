@@ -258,10 +258,10 @@ class SessionWriter:
                 raise DiskFullError(f"{path}: disk full while creating the session") from exc
             raise BadFileError(f"{path}: cannot create the session file: {exc}") from exc
         writer._open(enter_swmr=True)
-        writer._lay_ballast()
+        writer._lay_reserve()
         return writer
 
-    def _lay_ballast(self) -> None:
+    def _lay_reserve(self) -> None:
         """Hold up to 1 MiB of disk for the end of the session while recording: blocks past the
         end of the session file (:class:`_TailReserve`), else a ballast file ``<name>.reserve``
         whose deletion makes room on a disk that fills up suddenly (another process)."""

@@ -383,7 +383,7 @@ def _analyze_vibration(run, settings: AnalysisSettings, warnings: list[str],
                 (x for _, x in sig.iter_chunks(settings.chunk_samples, out=buffer)), sig.sample_rate_Hz,
                 n_samples=n, quantity=sig.role, t_first_s=sig.t_first_s,
                 speed_rpm=run.speed_rpm, velocity_band_Hz=settings.velocity_band_Hz,
-                zone_boundaries_m_per_s=settings.zone_boundaries_m_per_s, overwrite_chunks=True,
+                zone_boundaries_m_per_s=settings.zone_boundaries_m_per_s,
                 callback=progress)
             notes[sig.name] += [f"{run.run_id}/{sig.name}: {w}" for w in metrics.warnings]
         except AnalysisError as exc:

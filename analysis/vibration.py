@@ -32,10 +32,11 @@ float32 record agrees with float64 numpy/scipy to about 1e-7 (tested: RMS to 1e-
 of its peak, 1x phase to 1e-4 degree); the velocity RMS reuses the Welch PSD (no second
 transform: it is its definition).
 
-Where the install built it, a compiled kernel (``analysis/_kernels.c``) does a block's
-deviations, row products, ``sum d^2``, min, max and window in one loop, and the power in a
-second (see :func:`_fused_block`); it agrees with the numpy pass to float32 rounding of the row
-sums (tested both ways). ``BEARING_RIG_NO_KERNEL=1`` in the environment chooses numpy.
+Where the install built it, a compiled kernel (``analysis/_kernels.cpp``) does a whole block
+of whole segments in one call without the GIL, four segments at a time from the row sums to
+the power, with pocketfft's real FFT (the code behind ``scipy.fft``, vendored) on the four at
+once (see :meth:`WelchAccumulator.update_compiled`); it agrees with the numpy pass to float32
+rounding (tested both ways). ``BEARING_RIG_NO_KERNEL=1`` in the environment chooses numpy.
 
 References: P. D. Welch, IEEE Trans. Audio Electroacoust. 15 (1967) 70-73; ISO 20816-1:2016.
 """
@@ -52,8 +53,8 @@ import scipy.fftpack
 
 from rigsim.errors import AnalysisError
 
-#: the fused passes in C (``analysis/_kernels.c``; setup.py builds it where a compiler is at
-#: hand); without it, or with BEARING_RIG_NO_KERNEL=1 in the environment, numpy does the same
+#: the compiled Welch pass (``analysis/_kernels.cpp``; setup.py builds it where a C++ compiler
+#: is at hand); without it, or with BEARING_RIG_NO_KERNEL=1 in the environment, numpy does the same
 try:
     from analysis import _kernels
 except ImportError:   # pragma: no cover - depends on the install
@@ -244,19 +245,30 @@ class WelchAccumulator:
         self._tail = data[n_seg * step:].copy() if data.size > n_seg * step else self._tail[:0]
         self._tail_sums = sums[n_seg:] if self._tail.size == (sums.size - n_seg) * step else None
 
-    @property
-    def takes_windowed(self) -> bool:
-        """Whether :meth:`update_windowed` may be called now: segments without overlap and no
-        samples of an unfinished segment waiting."""
-        return self.step == self.nperseg and self._tail.size == 0
+    def takes_compiled(self, x: np.ndarray) -> bool:
+        """Whether :meth:`update_compiled` takes ``x`` now: the kernel is built, ``x`` is
+        float32 whole segments (a multiple of ``ROW`` long), without overlap and with no samples
+        of an unfinished segment waiting -- every block of a long record but perhaps its last."""
+        return (_kernels is not None and x.dtype == np.float32 and x.flags.c_contiguous
+                and x.size > 0 and x.size % self.nperseg == 0 and self.nperseg % ROW == 0
+                and self.step == self.nperseg and self._tail.size == 0)
 
-    def update_windowed(self, windowed: np.ndarray, segment_sums: np.ndarray) -> None:
-        """Add whole segments the caller has windowed already (``windowed``: ``(n_seg,
-        nperseg)``, rows of ``x * window``, transformed in place; ``segment_sums``: float64 sums
-        of ``x`` over each segment). Only while :attr:`takes_windowed`."""
-        if not self.takes_windowed:
-            raise AnalysisError("Welch: windowed segments need no overlap and no pending samples")
-        self._transform_and_add(windowed, np.asarray(segment_sums) / self.nperseg)
+    def update_compiled(self, x: np.ndarray, reference: float, table_T: np.ndarray,
+                        row_phasors: np.ndarray | None = None
+                        ) -> tuple[float, float, float, float, complex | None]:
+        """Add the whole segments ``x`` through the compiled pass, which also takes the row
+        products of ``d = x - reference`` with the table (given transposed: ones, or ones, cos
+        and -sin of the 1x within a row; ``k x ROW`` float32); returns ``(sum d, sum d^2, min x,
+        max x, one_x)``, ``one_x`` the rows' 1x products rotated by ``row_phasors`` (the rows'
+        start phasors as ``[Re, Im]``, with the 3-row table) and summed. Only where
+        :meth:`takes_compiled`."""
+        if not self.takes_compiled(x):
+            raise AnalysisError("Welch: the compiled pass takes float32 whole segments without "
+                                "overlap and no pending samples")
+        result = _kernels.welch_block(x, reference, table_T, self._windows[np.float32],
+                                      self._mean_packed, self._power, row_phasors)
+        self.n_segments += x.size // self.nperseg
+        return result
 
     def _transform_and_add(self, windowed: np.ndarray, seg_mean: np.ndarray) -> None:
         """Transform windowed segments in place, remove each one's mean in the frequency
@@ -273,10 +285,6 @@ class WelchAccumulator:
         if self._scratch.dtype != dtype or self._scratch.shape[0] < n_seg:
             self._scratch = np.empty((n_seg, self.nperseg), dtype)
         return self._scratch[:n_seg]
-
-    def window_in(self, dtype: type) -> np.ndarray:
-        """The window in ``dtype`` (float32 or float64; read-only use)."""
-        return self._windows[dtype]
 
     def psd(self) -> tuple[np.ndarray, np.ndarray]:
         """``(frequencies_Hz, G)``, one-sided density in unit^2/Hz."""
@@ -306,12 +314,8 @@ def _half_complex(spectra: np.ndarray, n: int) -> np.ndarray:
 def _add_power(packed: np.ndarray, total: np.ndarray) -> None:
     """``total += sum |X|^2`` over the rows of half-complex spectra (``[Re X0, Re X1, Im X1, ...,
     Re X(N/2)]``, N even), in float64: the squares summed down groups of 8 rows in the spectra's
-    precision (one pass), then real and imaginary parts added in float64 (in C where the kernel
-    is built: the same sums in the same order, bit-identical)."""
+    precision (one pass), then real and imaginary parts added in float64."""
     n = packed.shape[1]
-    if _kernels is not None and packed.dtype == np.float32 and packed.flags.c_contiguous:
-        _kernels.add_power(packed, n, total)
-        return
     for a in range(0, packed.shape[0], 8):
         group = packed[a:a + 8]
         squares = np.einsum("ij,ij->j", group, group)
@@ -356,20 +360,31 @@ class Demodulator:
             work = x.astype(_working_dtype(x), copy=False)
             rows = _row_products(work, self.table(work.dtype))
         f, fs = self.frequency_Hz, self.sample_rate_Hz
-        cycles = (f * self.t_first_s + f * self.n / fs) % 1.0   # float64: 1e-9 cycle over days
         n_rows = rows.shape[0]
         # sum_r p_r (c_r + j s_r) with p = the rows' start phasors, as one real 2 x 2 product
         # [Re p, Im p]^T [c, s] in float64: (M00 - M11) + j (M01 + M10); einsum, not BLAS: a
         # threaded BLAS spins its threads against the other signals' (3.7x the read's time
         # instead of 2.4 without OPENBLAS_NUM_THREADS=1, measured)
-        m = np.einsum("ir,rk->ik", _row_phasor_columns(f, fs, n_rows), rows.astype(np.float64))
+        m = np.einsum("ir,rk->ik", self.row_phasors(n_rows), rows.astype(np.float64))
         total = complex(m[0, 0] - m[1, 1], m[0, 1] + m[1, 0])
         if x.size > n_rows * ROW:
             rest = np.asarray(x[n_rows * ROW:], dtype=np.float64)
             k = n_rows * ROW + np.arange(rest.size)
             total += complex(np.dot(np.exp(-2j * np.pi * ((f * k / fs) % 1.0)), rest))
-        self.total += cmath.exp(-2j * cmath.pi * cycles) * total
-        self.n += x.size
+        self.add(total, x.size)
+
+    def row_phasors(self, n_rows: int) -> np.ndarray:
+        """The start phasors of a block's rows relative to the block's first sample, as a ``2 x
+        n_rows`` float64 array ``[Re, Im]`` (read-only)."""
+        return _row_phasor_columns(self.frequency_Hz, self.sample_rate_Hz, n_rows)
+
+    def add(self, block_total: complex, n: int) -> None:
+        """Add the sum over the next ``n`` samples taken relative to their first sample (as
+        :meth:`update` forms it): rotated by that sample's phasor."""
+        cycles = (self.frequency_Hz * self.t_first_s
+                  + self.frequency_Hz * self.n / self.sample_rate_Hz) % 1.0   # 1e-9 cycle over days
+        self.total += cmath.exp(-2j * cmath.pi * cycles) * block_total
+        self.n += n
 
 
 @functools.lru_cache(maxsize=8)
@@ -484,7 +499,7 @@ def vibration_metrics(chunks: Iterable[np.ndarray], sample_rate_Hz: float, *, n_
                       velocity_band_Hz: tuple[float, float] = (10.0, 1000.0),
                       zone_boundaries_m_per_s: tuple[float, float, float] | None = None,
                       nperseg: int | None = None, overlap: float | None = None,
-                      overwrite_chunks: bool = False, callback=None) -> SignalVibration:
+                      callback=None) -> SignalVibration:
     """All metrics of one signal from its chunks, in one pass (see the module doc).
 
     ``chunks`` yields 1-D arrays in order (e.g. ``(x for _, x in sig.iter_chunks(n))``);
@@ -493,10 +508,8 @@ def vibration_metrics(chunks: Iterable[np.ndarray], sample_rate_Hz: float, *, n_
     ``overlap`` of the Welch segments: ``None`` takes 50 % for records shorter than 256
     segments and none for longer ones, where overlap would double the transform work for a
     variance gain nobody can see over hundreds of averages (and does not change the expected
-    PSD, hence the velocity RMS). ``overwrite_chunks=True`` lets the pass use the chunks' own
-    memory as scratch (as ``overwrite_x`` in scipy: the caller's arrays are destroyed; a chunk
-    read into a buffer is then windowed and transformed where it lies, saving a 2 MB stream per
-    block). ``callback(fraction_done, message)`` is called after every chunk.
+    PSD, hence the velocity RMS). The chunks are only read. ``callback(fraction_done,
+    message)`` is called after every chunk.
     """
     if n_samples < 2:
         raise AnalysisError(f"record of {n_samples} samples: nothing to analyse")
@@ -519,12 +532,10 @@ def vibration_metrics(chunks: Iterable[np.ndarray], sample_rate_Hz: float, *, n_
         if dtype not in tables:
             columns = [_ones_column(dtype)] + ([demod.table(dtype)] if demod else [])
             tables[dtype] = np.ascontiguousarray(np.hstack(columns))
-        if _fused(x, welch):
+        if welch.takes_compiled(x):
             if kernel_table is None:
                 kernel_table = np.ascontiguousarray(tables[dtype].T)
-            rows = _fused_block(x, moments, welch, kernel_table, overwrite_chunks)
-            if demod is not None:   # whole rows: the demodulator needs only their products
-                demod.update(x, rows[:, 1:])
+            _compiled_block(x, moments, welch, kernel_table, demod)
         else:
             if scratch.dtype != dtype or scratch.size < x.size:
                 scratch = np.empty(x.size, dtype)
@@ -566,33 +577,20 @@ def vibration_metrics(chunks: Iterable[np.ndarray], sample_rate_Hz: float, *, n_
     return result
 
 
-def _fused(x: np.ndarray, welch: WelchAccumulator) -> bool:
-    """Whether a block goes through the compiled pass: float32, whole segments without overlap
-    and none pending (every block of a long record but perhaps its last)."""
-    return (_kernels is not None and x.dtype == np.float32 and x.flags.c_contiguous
-            and x.size > 0 and x.size % welch.nperseg == 0 and welch.nperseg % ROW == 0
-            and welch.takes_windowed)
-
-
-def _fused_block(x: np.ndarray, moments: RunningMoments, welch: WelchAccumulator,
-                 table_T: np.ndarray, overwrite: bool) -> np.ndarray:
-    """One block in the compiled pass (``analysis/_kernels.c``): the same quantities as the
-    numpy branch of :func:`vibration_metrics` -- ``d = x - reference`` in float32, its row
-    products with the table (given transposed, ``k x ROW`` float32), ``sum d^2`` over rows in float32 then float64, min and max of ``x``,
-    the windowed segments (over ``x`` itself if ``overwrite``) -- in one loop, then the
-    transform and the power. Returns the row products."""
+def _compiled_block(x: np.ndarray, moments: RunningMoments, welch: WelchAccumulator,
+                    table_T: np.ndarray, demod: Demodulator | None) -> None:
+    """One block through the compiled pass: the same quantities as the numpy branch of
+    :func:`vibration_metrics` (``d = x - reference`` in float32, its row products with the
+    table, ``sum d^2`` over rows in float32 then float64, min and max of ``x``, the Welch
+    power, the 1x sum) in one call without the GIL."""
     if moments.reference is None:
         moments.reference = float(x[0])
-    n_seg = x.size // welch.nperseg
-    windowed = (x.reshape(n_seg, welch.nperseg) if overwrite and x.flags.writeable
-                else welch.buffer(n_seg, np.float32))
-    rows = np.empty((x.size // ROW, table_T.shape[0]), np.float32)
-    sum_d2, minimum, maximum = _kernels.block_pass(
-        x, moments.reference, table_T, welch.window_in(np.float32), windowed.reshape(-1), rows)
-    sum_d = float(np.add.reduce(rows[:, 0], dtype=np.float64))
+    phasors = demod.row_phasors(x.size // ROW) if demod is not None else None
+    sum_d, sum_d2, minimum, maximum, one_x = welch.update_compiled(
+        x, moments.reference, table_T, phasors)
     moments.merge(x.size, sum_d, sum_d2, minimum, maximum)
-    welch.update_windowed(windowed, _piece_sums(rows[:, 0], welch.nperseg, moments.reference))
-    return rows
+    if demod is not None:   # whole rows: nothing past the last one
+        demod.add(one_x, x.size)
 
 
 def _piece_sums(row_sums: np.ndarray, step: int, reference: float) -> np.ndarray:

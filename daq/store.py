@@ -778,6 +778,7 @@ class Session:
         self._runs: dict[str, Run] = {}
         self._open_warning = ""
         self._view: superblock.ClearedView | None = None
+        self._fd: int | None = None      # the file's own descriptor, for _ChunkReader
         self._file = self._open_file()
         try:
             self._load()
@@ -871,6 +872,24 @@ class Session:
         if self._view is not None:
             self._view.close()
             self._view = None
+        if self._fd is not None:
+            os.close(self._fd)
+            self._fd = None
+
+    def _raw_descriptor(self) -> int | None:
+        """A read-only descriptor of the file for :class:`_ChunkReader`, or None where raw
+        reads cannot stand in for HDF5's: a file read through a view (its writer never closed
+        it), a user block (chunk addresses relative to it), no ``os.preadv`` (Windows)."""
+        if self._fd is None:
+            f = self._h5()
+            if (self._view is not None or not hasattr(os, "preadv") or f.driver != "sec2"
+                    or f.userblock_size != 0):
+                return None
+            try:
+                self._fd = os.open(self.path, os.O_RDONLY)
+            except OSError:
+                return None
+        return self._fd
 
     def __enter__(self) -> Self:
         return self
@@ -1123,6 +1142,7 @@ class Signal:
         self.name = name
         self._ds: h5py.Dataset | None = None
         self._bulk: h5py.Dataset | None = None
+        self._chunks: _ChunkReader | None = None
         self._generation = -1
         self.attrs: dict[str, Any] = {}
         self._length = 0
@@ -1133,6 +1153,7 @@ class Signal:
         self.attrs = _decode_attrs(ds.attrs)
         self._ds = ds
         self._bulk = None
+        self._chunks = None
         self._generation = self.run.session._generation
         committed = self.run.committed_length(self.name)
         stored = ds.shape[0]
@@ -1175,6 +1196,9 @@ class Signal:
             wanted = range(*key.indices(n))
             if not wanted:
                 return np.zeros(0, self._dataset().dtype)
+            if wanted.step == 1:   # straight from the chunks where they are raw
+                return self._read_into(wanted.start, len(wanted),
+                                       np.empty(len(wanted), self._dataset().dtype))
             if wanted.step > 0:
                 return self._read(slice(wanted.start, wanted.stop, wanted.step))
             # h5py reads only forward: read the span, then walk it backwards
@@ -1235,10 +1259,14 @@ class Signal:
         return self._bulk
 
     def _read_into(self, first: int, m: int, out: np.ndarray) -> np.ndarray:
-        """Samples ``first..first+m-1`` into ``out[:m]`` (the low-level read: no selection
-        objects built per call, no chunk cache); returns that view."""
+        """Samples ``first..first+m-1`` into ``out[:m]``; returns that view. Unfiltered
+        chunks in the file's own byte order are read straight from the file
+        (:class:`_ChunkReader`); anything else by HDF5's low-level read (no selection objects
+        built per call, no chunk cache)."""
         view = out[:m]
         try:
+            if self._chunk_reader(out.dtype).read_into(first, view):
+                return view
             ds = self._bulk_dataset()
             file_space = ds.id.get_space()
             file_space.select_hyperslab((first,), (m,))
@@ -1247,6 +1275,12 @@ class Signal:
             raise BadFileError(f"{self.run.session.path}: cannot read {self.run.run_id}/"
                                f"signals/{self.name}: {_one_line(exc)}") from exc
         return view
+
+    def _chunk_reader(self, dtype: np.dtype) -> _ChunkReader:
+        ds = self._dataset()
+        if self._chunks is None or self._chunks.dtype != dtype:
+            self._chunks = _ChunkReader(ds, self.run.session._raw_descriptor(), dtype)
+        return self._chunks
 
     def flags_in(self, a: int, b: int) -> int:
         """OR of the commit flags of the blocks overlapping samples ``[a, b)``."""
@@ -1721,6 +1755,90 @@ def _check_truth(f: h5py.File) -> list[str]:
 # ---- helpers ----------------------------------------------------------------------------------
 class _StillOpenForWrite(Exception):
     """HDF5 refused a normal open because the superblock says a writer has the file."""
+
+
+class _ChunkReader:
+    """Reads samples of a 1-D chunked dataset whose chunks are stored raw (no filter) straight
+    from the file with ``os.preadv``, into the caller's buffer.
+
+    Why: HDF5 spends a few microseconds on every chunk it reads (the chunk index lookup, the
+    selection, the type path), so a long record of 16 KiB chunks reads at about 3 GB/s from the
+    page cache, not at the speed of a copy. The chunks' file addresses, taken once from HDF5
+    (``H5Dchunk_iter``, about 25 ms for 22 500 chunks), make a read of many chunks a few system
+    calls (chunks written one after the other lie one after the other): measured 0.33-0.40 s
+    against 0.45-0.58 s for HDF5 without a chunk cache on four signals of 92 M samples.
+
+    Where it cannot stand in for HDF5 -- a filter (compression, checksum), another byte order
+    or dtype than the caller's buffer, a chunk not allocated (HDF5 returns its fill value), no
+    raw descriptor (see :meth:`Session._raw_descriptor`), an HDF5 library without chunk
+    iteration -- :meth:`read_into` returns False and the caller reads through HDF5.
+    """
+
+    def __init__(self, ds: h5py.Dataset, fd: int | None, dtype: np.dtype) -> None:
+        self.dtype = np.dtype(dtype)
+        self._fd = fd
+        self._ds = ds
+        self._chunk = ds.chunks[0] if ds.chunks is not None and ds.ndim == 1 else 0
+        self._chunk_bytes = self._chunk * ds.dtype.itemsize
+        self._usable = (fd is not None and self._chunk > 0 and ds.dtype == self.dtype
+                        and ds.dtype.isnative and ds.id.get_create_plist().get_nfilters() == 0)
+        self._addresses = np.zeros(0, np.int64)   # file address of chunk j, -1 if not stored
+        self._run_starts = np.zeros(0, np.int64)  # chunks that do not follow the one before
+
+    def read_into(self, first: int, view: np.ndarray) -> bool:
+        """Samples ``first..first+view.size-1`` into ``view`` (C-contiguous); False where HDF5
+        must read them."""
+        if not self._usable or view.size == 0:
+            return False
+        C = self._chunk
+        j0, j1 = first // C, (first + view.size - 1) // C + 1
+        if j1 > self._addresses.size and not self._map_chunks(j1):
+            return False
+        if (self._addresses[j0:j1] < 0).any():
+            return False
+        # runs of chunks lying one after the other in the file: one read each
+        starts = self._run_starts
+        k0 = int(np.searchsorted(starts, j0, "right")) - 1
+        k1 = int(np.searchsorted(starts, j1, "left"))
+        target = memoryview(view).cast("B")
+        itemsize = self.dtype.itemsize
+        for k in range(k0, k1):
+            run_first = int(starts[k]) * C
+            run_end = int(starts[k + 1]) * C if k + 1 < starts.size else self._addresses.size * C
+            lo = max(first, run_first)                      # samples of this run wanted
+            hi = min(first + view.size, run_end)
+            offset = int(self._addresses[run_first // C]) + (lo - run_first) * itemsize
+            self._pread(target[(lo - first) * itemsize:(hi - first) * itemsize], offset)
+        return True
+
+    def _map_chunks(self, needed: int) -> bool:
+        """The addresses of the stored chunks (again, for a dataset that has grown); False if
+        this HDF5 cannot list them or one is not stored whole and raw."""
+        infos: list = []
+        try:
+            self._ds.id.chunk_iter(infos.append)   # a bound method: no Python frame per chunk
+        except (AttributeError, NotImplementedError, RuntimeError, OSError):
+            self._usable = False
+            return False
+        n = len(infos)
+        index = np.fromiter((i.chunk_offset[0] for i in infos), np.int64, n) // self._chunk
+        if (any(i.filter_mask for i in infos)
+                or (np.fromiter((i.size for i in infos), np.int64, n) != self._chunk_bytes).any()):
+            self._usable = False
+            return False
+        n_chunks = -(-self._ds.id.shape[0] // self._chunk)
+        self._addresses = np.full(max(n_chunks, needed, n and int(index.max()) + 1), -1, np.int64)
+        self._addresses[index] = np.fromiter((i.byte_offset for i in infos), np.int64, n)
+        self._run_starts = np.concatenate(
+            ([0], np.flatnonzero(np.diff(self._addresses) != self._chunk_bytes) + 1))
+        return True
+
+    def _pread(self, target: memoryview, offset: int) -> None:
+        while target.nbytes:
+            got = os.preadv(self._fd, [target], offset)
+            if got <= 0:
+                raise OSError(errno.EIO, f"file ends inside a chunk at byte {offset}")
+            target, offset = target[got:], offset + got
 
 
 def _check_path(path: Path) -> None:

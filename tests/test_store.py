@@ -3,6 +3,7 @@ from __future__ import annotations
 
 import json
 import math
+import os
 import re
 import shutil
 import uuid
@@ -428,20 +429,136 @@ def test_file_left_open_outside_swmr_is_read_without_repair(session_path, tmp_pa
 
 
 def test_signals_are_lazy(session_path, monkeypatch):
-    """Opening, len(), times() and the attributes read no samples; slicing reads only the slice."""
+    """Opening, len(), times() and the attributes read no samples; slicing reads only the slice
+    (straight from its chunks in the file: the bytes of the slice and no more)."""
     path, force, _ = session_path
     reads: list[tuple[str, object]] = []
     original = h5py.Dataset.__getitem__
+    raw_bytes: list[int] = []
+    original_preadv = os.preadv
 
     def spy(self, key, *args, **kwargs):
         reads.append((self.name, key))
         return original(self, key, *args, **kwargs)
 
+    def spy_preadv(fd, buffers, offset, *args):
+        raw_bytes.append(sum(memoryview(b).nbytes for b in buffers))
+        return original_preadv(fd, buffers, offset, *args)
+
     monkeypatch.setattr(h5py.Dataset, "__getitem__", spy)
+    monkeypatch.setattr(os, "preadv", spy_preadv)
     with open_session(path) as s:
         sig = s.run("run-0001").signals["force"]
         assert len(sig) == 5000 and sig.times(0, 10).size == 10 and sig.unit == "N"
-        assert not [r for r in reads if "/signals/" in r[0]]
+        assert not [r for r in reads if "/signals/" in r[0]] and not raw_bytes
         np.testing.assert_array_equal(sig[100:200], force[100:200])
-    signal_reads = [key for name, key in reads if "/signals/" in name]
-    assert signal_reads == [slice(100, 200, 1)]
+    assert not [key for name, key in reads if "/signals/" in name]
+    assert sum(raw_bytes) == 100 * 4
+
+
+ACC = SignalSpec("acc", "acceleration", "m/s^2", 51200.0, location="front_bearing")
+
+
+def _interleaved_session(path, n_blocks: int = 12, block: int = 2500, seed: int = 3):
+    """Two float32 signals appended block by block: their chunks interleave in the file."""
+    rng = np.random.default_rng(seed)
+    force = rng.standard_normal(n_blocks * block).astype(np.float32)
+    acc = rng.standard_normal(n_blocks * block).astype(np.float32)
+    with SessionWriter.create(path, rig={}) as w:
+        run = w.begin_run("vibration", [FORCE, ACC], t_start_s=0.0, chunk_samples=1000)
+        for i in range(n_blocks):
+            run.append_many({"force": force[i * block:(i + 1) * block],
+                             "acc": acc[i * block:(i + 1) * block]})
+        run.end(t_end_s=1.0)
+    return force, acc
+
+
+def test_bulk_reads_come_straight_from_the_chunks_in_the_file(tmp_path, monkeypatch):
+    """Slices and iter_chunks(out=) of raw float32 chunks are read with os.preadv, a call per
+    run of chunks lying one after the other, and give the same bytes as HDF5, wherever a read
+    starts and ends."""
+    path = tmp_path / "s.h5"
+    force, acc = _interleaved_session(path)
+    calls: list[int] = []
+    original_preadv = os.preadv
+
+    def spy_preadv(fd, buffers, offset, *args):
+        calls.append(offset)
+        return original_preadv(fd, buffers, offset, *args)
+
+    monkeypatch.setattr(os, "preadv", spy_preadv)
+    rng = np.random.default_rng(0)
+    with open_session(path) as s, h5py.File(path, "r", locking=False) as f:
+        for name, expected in (("force", force), ("acc", acc)):
+            sig = s.run("run-0001").signals[name]
+            assert sig[:].tobytes() == expected.tobytes()
+            assert sig._chunks._run_starts.size > 1     # the chunks do interleave
+            for n in (777, 1000, 4096, 30_000):
+                buf = np.empty(n, np.float32)
+                got = np.concatenate([x.copy() for _, x in sig.iter_chunks(n, out=buf)])
+                assert got.tobytes() == expected.tobytes()
+            for _ in range(40):
+                a = int(rng.integers(0, expected.size - 1))
+                b = int(rng.integers(a + 1, expected.size + 1))
+                assert sig[a:b].tobytes() == f[f"runs/run-0001/signals/{name}"][a:b].tobytes()
+    assert calls, "os.preadv was never called: the reads went through HDF5"
+
+
+def test_chunk_reader_leaves_to_hdf5_what_is_not_raw_chunks(tmp_path):
+    """A filter, another byte order or dtype, a chunk never written, no descriptor: the reader
+    declines (HDF5 reads those); raw chunks it reads exactly, from any sample on."""
+    from daq.store import _ChunkReader
+
+    path = tmp_path / "plain.h5"
+    x = np.arange(5000, dtype=np.float32)
+    with h5py.File(path, "w") as f:
+        f.create_dataset("gzip", data=x, chunks=(1000,), compression="gzip")
+        f.create_dataset("big_endian", data=x.astype(">f4"), chunks=(1000,))
+        f.create_dataset("raw", data=x, chunks=(1000,))
+        sparse = f.create_dataset("sparse", shape=(5000,), dtype="<f4", chunks=(1000,))
+        sparse[:1000] = x[:1000]
+        sparse[3000:4000] = x[3000:4000]
+    fd = os.open(path, os.O_RDONLY)
+    try:
+        with h5py.File(path, "r") as f:
+            view = np.empty(2000, np.float32)
+            assert not _ChunkReader(f["gzip"], fd, np.float32).read_into(0, view)
+            assert not _ChunkReader(f["big_endian"], fd, np.float32).read_into(0, view)
+            assert not _ChunkReader(f["raw"], fd, np.float64).read_into(0, np.empty(2000))
+            assert not _ChunkReader(f["raw"], None, np.float32).read_into(0, view)
+            sparse = _ChunkReader(f["sparse"], fd, np.float32)
+            assert not sparse.read_into(500, view)        # chunk 1 was never written
+            assert sparse.read_into(3000, view[:1000]) and np.array_equal(view[:1000], x[3000:4000])
+            raw = _ChunkReader(f["raw"], fd, np.float32)
+            assert raw.read_into(1234, view) and np.array_equal(view, x[1234:3234])
+            assert raw.read_into(4999, view[:1]) and view[0] == 4999
+    finally:
+        os.close(fd)
+
+
+def test_a_file_cut_short_under_the_reader_is_a_clear_error(tmp_path):
+    path = tmp_path / "s.h5"
+    force, _ = _interleaved_session(path)
+    with open_session(path) as s:
+        sig = s.run("run-0001").signals["force"]
+        assert sig[:10].tobytes() == force[:10].tobytes()
+        os.truncate(path, path.stat().st_size // 4)      # another program cuts the file
+        with pytest.raises(BadFileError, match="cannot read run-0001/signals/force"):
+            sig[:]
+
+
+def test_a_growing_session_is_read_straight_from_its_chunks_after_refresh(tmp_path):
+    """Follow mode: the chunk map grows with the record (a writer in this process, SWMR)."""
+    path = tmp_path / "live.h5"
+    rng = np.random.default_rng(5)
+    data = rng.standard_normal(20_000).astype(np.float32)
+    with SessionWriter.create(path, rig={}) as w:
+        run = w.begin_run("vibration", [ACC], t_start_s=0.0, chunk_samples=1000)
+        run.append("acc", data[:7_500])
+        with open_session(path, follow=True) as s:
+            assert s.run("run-0001").signals["acc"][:].tobytes() == data[:7_500].tobytes()
+            run.append("acc", data[7_500:])
+            assert s.refresh()
+            sig = s.run("run-0001").signals["acc"]
+            assert len(sig) == data.size and sig[:].tobytes() == data.tobytes()
+        run.end(t_end_s=1.0)

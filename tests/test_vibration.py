@@ -25,7 +25,7 @@ COMPILED = vibration._kernels
 
 @pytest.fixture(params=["compiled", "numpy"])
 def pass_kind(request, monkeypatch):
-    """Run a test through the compiled kernel (analysis/_kernels.c) and through numpy alone."""
+    """Run a test through the compiled kernel (analysis/_kernels.cpp) and through numpy alone."""
     if request.param == "compiled":
         if COMPILED is None:
             pytest.skip("analysis._kernels is not built in this install")
@@ -302,17 +302,12 @@ def test_compiled_pass_equals_the_numpy_pass(monkeypatch):
     assert compiled.one_x_phase_deg == pytest.approx(plain.one_x_phase_deg, abs=1e-4)
 
 
-def test_overwrite_chunks_gives_the_same_result_and_leaves_chunks_alone_without_it(pass_kind):
+def test_the_pass_leaves_the_callers_chunks_alone(pass_kind):
     x = _record(4 * (1 << 19) + 1000)
     chunks = [x[i:i + (1 << 19)].copy() for i in range(0, x.size, 1 << 19)]
-    kept = vibration_metrics(iter(chunks), FS, n_samples=x.size, quantity="displacement",
-                             speed_rpm=5000.0)
+    vibration_metrics(iter(chunks), FS, n_samples=x.size, quantity="displacement",
+                      speed_rpm=5000.0)
     assert all(np.array_equal(c, x[i << 19:(i + 1) << 19]) for i, c in enumerate(chunks))
-    scratch = vibration_metrics((c.copy() for c in chunks), FS, n_samples=x.size,
-                                quantity="displacement", speed_rpm=5000.0, overwrite_chunks=True)
-    assert scratch.rms == kept.rms and scratch.peak_to_peak == kept.peak_to_peak
-    assert np.array_equal(scratch.psd, kept.psd)
-    assert scratch.one_x_phase_deg == kept.one_x_phase_deg
 
 
 def test_a_nan_sample_makes_rms_and_peak_to_peak_nan(pass_kind):
@@ -323,22 +318,71 @@ def test_a_nan_sample_makes_rms_and_peak_to_peak_nan(pass_kind):
     assert np.isnan(r.rms) and np.isnan(r.peak_to_peak)
 
 
+def _welch_block_inputs(n_seg: int, N: int = 1024, seed: int = 7):
+    """A float32 record of ``n_seg`` segments, the 3-row table (ones, cos, -sin of the 1x within
+    a row) with the rows' start phasors, and a Welch accumulator of N-point segments."""
+    rng = np.random.default_rng(seed)
+    t = np.arange(n_seg * N) / FS
+    x = (2.0 + 0.5 * np.cos(2 * np.pi * 1000.0 * t) + rng.standard_normal(t.size)).astype(np.float32)
+    demod = vibration.Demodulator(83.3, FS, 0.0)
+    table = np.ascontiguousarray(np.vstack([np.ones(128), demod.table(np.float64).T]),
+                                 dtype=np.float32)
+    return x, table, demod.row_phasors(x.size // 128), WelchAccumulator(FS, N, overlap=0.0)
+
+
+@pytest.mark.skipif(COMPILED is None, reason="analysis._kernels is not built in this install")
+@pytest.mark.parametrize("lanes", [4, 8])
+@pytest.mark.parametrize("n_seg", [1, 3, 4, 9])   # whole and partial groups of four, a power flush
+def test_the_compiled_welch_block_against_float64(lanes, n_seg):
+    """The kernel's sums, moments, 1x sum and Welch power against the same quantities in float64
+    (scipy.signal.welch for the power), in the SSE lanes (4, any x86-64) and the AVX2 lanes (8,
+    where the CPU has it): they differ only by float32 rounding."""
+    x, table, phasors, welch = _welch_block_inputs(n_seg)
+    N = welch.nperseg
+    total = np.zeros(N // 2 + 1)
+    try:
+        sum_d, sum_d2, lo, hi, one_x = COMPILED.welch_block(
+            x, 1.5, table, welch.window.astype(np.float32), welch._mean_packed, total, phasors,
+            lanes)
+    except ValueError as exc:
+        if "AVX2" not in str(exc):
+            raise
+        pytest.skip(str(exc))                # 8 lanes on a CPU without AVX2
+    d = x.astype(np.float64) - 1.5
+    assert abs(sum_d - np.sum(d)) < 1e-6 * np.abs(d).sum()
+    assert sum_d2 == pytest.approx(np.sum(d ** 2), rel=1e-6)
+    assert (lo, hi) == (x.min(), x.max())
+    k = np.arange(x.size)
+    expected_one_x = np.sum(d * np.exp(-2j * np.pi * 83.3 * k / FS))
+    assert abs(one_x - expected_one_x) < 1e-6 * np.abs(d).sum()
+    _, G = scipy.signal.welch(x.astype(np.float64), FS, window="hann", nperseg=N, noverlap=0,
+                              detrend="constant", scaling="density")
+    scale = 1.0 / (FS * np.sum(welch.window ** 2))
+    power = total / n_seg * scale
+    power[1:-1] *= 2.0
+    assert np.abs(power - G).max() < 1e-5 * G.max()
+
+
 @pytest.mark.skipif(COMPILED is None, reason="analysis._kernels is not built in this install")
 def test_the_kernel_refuses_inconsistent_arguments():
     """Sizes are checked before any memory is touched: a wrong call is an exception."""
     k = COMPILED
-    x = np.zeros(4096, np.float32)
-    window = np.ones(4096, np.float32)
-    table = np.ones(128, np.float32)
-    rows = np.empty(32, np.float32)
-    assert k.block_pass(x, 0.0, table, window, np.empty(4096, np.float32), rows) == (0, 0, 0)
-    with pytest.raises(ValueError):          # windowed shorter than x
-        k.block_pass(x, 0.0, table, window, np.empty(4095, np.float32), rows)
+    x, table, phasors, welch = _welch_block_inputs(2)
+    window, mean, total = welch.window.astype(np.float32), welch._mean_packed, np.zeros(513)
+    ones = table[:1].copy()
+    assert k.welch_block(x, 0.0, table, window, mean, total, phasors)[4] is not None
+    assert k.welch_block(x, 0.0, ones, window, mean, total)[4] is None
     with pytest.raises(ValueError):          # x not whole segments
-        k.block_pass(x[:3968], 0.0, table, window, np.empty(3968, np.float32), rows[:31])
-    with pytest.raises(ValueError):          # rows too short
-        k.block_pass(x, 0.0, table, window, np.empty(4096, np.float32), rows[:31])
+        k.welch_block(x[:1920], 0.0, ones, window, mean, total)
+    with pytest.raises(ValueError):          # total of the wrong length
+        k.welch_block(x, 0.0, ones, window, mean, total[:-1])
+    with pytest.raises(ValueError):          # a first table row that is not ones
+        k.welch_block(x, 0.0, table[::-1].copy(), window, mean, total, phasors)
+    with pytest.raises(ValueError):          # a 3-row table without the rows' phasors
+        k.welch_block(x, 0.0, table, window, mean, total)
+    with pytest.raises(ValueError):          # phasors of the wrong length
+        k.welch_block(x, 0.0, table, window, mean, total, phasors[:, :-1].copy())
     with pytest.raises(TypeError):           # float64 where float32 is needed
-        k.block_pass(x, 0.0, table, window.astype(np.float64), np.empty(4096, np.float32), rows)
-    with pytest.raises(ValueError):          # odd segment length
-        k.add_power(np.zeros(15, np.float32), 15, np.zeros(8))
+        k.welch_block(x, 0.0, ones, window.astype(np.float64), mean, total)
+    with pytest.raises(ValueError):          # no such lane width
+        k.welch_block(x, 0.0, ones, window, mean, total, None, 16)

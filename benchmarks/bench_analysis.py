@@ -7,8 +7,9 @@ Writes, with daq.store, a temporary session holding a 4-channel vibration record
 
 1. reads the four signals with plain h5py, chunk by chunk, all samples into memory, in each of
    four ways (a new array per chunk or one preallocated buffer, chunks of 2^20 or 2^17) -- the
-   baseline is the fastest; the same read with the datasets opened without HDF5's chunk cache
-   (as daq.store's bulk reads are) is printed beside it, with the ratio against it too;
+   baseline is the fastest; the store's own read of the same samples (``Signal.iter_chunks``
+   into one buffer, as the analysis reads them: raw chunks straight from the file, one thread)
+   is printed beside it, with the ratio against it too;
 2. computes the vibration metrics (analysis.session.analyze_session) in a subprocess, measuring
    its wall time and peak resident memory (ru_maxrss); steps 1-2 run ``--rounds`` times
    (default 2), the best wall time of each is compared (the largest peak memory is reported);
@@ -73,20 +74,15 @@ def into_buffer(ds, n):                  # low-level read into one preallocated 
         total += m
     return total
 
-def uncached(group, name):               # the dataset opened without a chunk cache, as the store's bulk reads
-    dapl = h5py.h5p.create(h5py.h5p.DATASET_ACCESS)
-    dapl.set_chunk_cache(0, 0, 1.0)
-    return h5py.Dataset(h5py.h5d.open(group.id, name.encode(), dapl))
-
 way = sys.argv[2]
-read = {"sliced": sliced, "into_buffer": into_buffer, "uncached": into_buffer}[way]
+read = {"sliced": sliced, "into_buffer": into_buffer}[way]
 n = int(sys.argv[3])
 t0, c0 = time.perf_counter(), time.process_time()
 total = 0
 with h5py.File(sys.argv[1], "r") as f:
     group = f["runs/run-0001/signals"]
     for name, ds in group.items():
-        total += read(uncached(group, name) if way == "uncached" else ds, n)
+        total += read(ds, n)
 print(json.dumps({"wall_s": time.perf_counter() - t0, "cpu_s": time.process_time() - c0,
                   "samples": total,
                   "peak_MB": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024}))
@@ -94,9 +90,19 @@ print(json.dumps({"wall_s": time.perf_counter() - t0, "cpu_s": time.process_time
 #: the plain reads tried (h5py's defaults); the baseline is the fastest of them (best of rounds)
 READ_WAYS = [("sliced", 1 << 20), ("sliced", 1 << 17), ("into_buffer", 1 << 20),
              ("into_buffer", 1 << 17)]
-#: shown beside it, not the baseline: the same read with the dataset opened without HDF5's chunk
-#: cache, as daq.store's bulk reads do (one copy per chunk instead of two)
-UNCACHED_READ = ("uncached", 1 << 19)
+STORE_READ = r"""
+import json, sys, time
+import numpy as np
+from daq.store import open_session
+t0, c0 = time.perf_counter(), time.process_time()
+total = 0
+with open_session(sys.argv[1]) as s:
+    for sig in s.runs[0].signals.values():
+        buf = np.empty(1 << 19, sig[:0].dtype)
+        total += sum(x.size for _, x in sig.iter_chunks(buf.size, out=buf))
+print(json.dumps({"wall_s": time.perf_counter() - t0, "cpu_s": time.process_time() - c0,
+                  "samples": total}))
+"""
 
 def write_vibration_session(path: Path, minutes: float) -> int:
     from daq.store import SessionWriter, SignalSpec
@@ -191,15 +197,15 @@ def main() -> None:
         with open(vib, "rb") as fh:
             os.fsync(fh.fileno())
         print(f"flushed to disk in {time.perf_counter() - t0:.1f} s")
-        reads, uncached, analyses, cores = [], [], [], [effective_cores()]
+        reads, store_reads, analyses, cores = [], [], [], [effective_cores()]
         for _ in range(max(1, args.rounds)):   # reads then analysis: the best of each (shared machine)
             reads += [run_child(PLAIN_READ, str(vib), way, str(n_read)) for way, n_read in READ_WAYS]
-            uncached.append(run_child(PLAIN_READ, str(vib), *map(str, UNCACHED_READ)))
+            store_reads.append(run_child(STORE_READ, str(vib)))
             analyses.append(run_child(CHILD, str(vib)))
         cores.append(effective_cores())
         metrics = min(analyses, key=lambda m: m["wall_s"])
         metrics["peak_MB"] = max(m["peak_MB"] for m in analyses)
-        assert all(r["samples"] == 4 * n for r in reads), "the plain read missed samples"
+        assert all(r["samples"] == 4 * n for r in reads + store_reads), "a read missed samples"
         best = min(range(len(reads)), key=lambda i: reads[i]["wall_s"])
         read_s, read_cpu = reads[best]["wall_s"], reads[best]["cpu_s"]
         way, n_read = READ_WAYS[best % len(READ_WAYS)]
@@ -209,10 +215,10 @@ def main() -> None:
                  "in numpy alone (kernel not built, or BEARING_RIG_NO_KERNEL=1)"))
         print(f"  plain h5py read        {read_s:8.2f} s wall {read_cpu:7.2f} s CPU   peak RSS "
               f"{reads[best]['peak_MB']:5.0f} MB  (fastest way: {way}, chunks of {n_read})")
-        fastest_uncached = min(r["wall_s"] for r in uncached)
-        print(f"  (the same read without HDF5's chunk cache, as the store reads: "
-              f"{fastest_uncached:.2f} s wall; ratio against it "
-              f"{metrics['wall_s'] / fastest_uncached:.2f})")
+        fastest_store = min(r["wall_s"] for r in store_reads)
+        print(f"  (the store's own read, raw chunks straight from the file, as the analysis "
+              f"reads: {fastest_store:.2f} s wall; ratio against it "
+              f"{metrics['wall_s'] / fastest_store:.2f})")
         print(f"  analysis               {metrics['wall_s']:8.2f} s wall {metrics['cpu_s']:7.2f} s CPU   "
               f"peak RSS {metrics['peak_MB']:5.0f} MB (after imports {metrics['base_MB']:.0f} MB)")
         print(f"  per sample: read {1e9 * read_s / (4 * n):.1f} ns, analysis "

@@ -39,6 +39,7 @@ import json
 import math
 import os
 import re
+import threading
 import time
 import uuid
 from collections.abc import Iterator, Mapping, Sequence
@@ -779,6 +780,7 @@ class Session:
         self._open_warning = ""
         self._view: superblock.ClearedView | None = None
         self._fd: int | None = None      # the file's own descriptor, for _ChunkReader
+        self._fd_lock = threading.Lock()  # signals are read from several threads
         self._file = self._open_file()
         try:
             self._load()
@@ -872,24 +874,26 @@ class Session:
         if self._view is not None:
             self._view.close()
             self._view = None
-        if self._fd is not None:
-            os.close(self._fd)
-            self._fd = None
+        with self._fd_lock:
+            if self._fd is not None:
+                os.close(self._fd)
+                self._fd = None
 
     def _raw_descriptor(self) -> int | None:
         """A read-only descriptor of the file for :class:`_ChunkReader`, or None where raw
         reads cannot stand in for HDF5's: a file read through a view (its writer never closed
         it), a user block (chunk addresses relative to it), no ``os.preadv`` (Windows)."""
-        if self._fd is None:
-            f = self._h5()
-            if (self._view is not None or not hasattr(os, "preadv") or f.driver != "sec2"
-                    or f.userblock_size != 0):
-                return None
-            try:
-                self._fd = os.open(self.path, os.O_RDONLY)
-            except OSError:
-                return None
-        return self._fd
+        with self._fd_lock:
+            if self._fd is None:
+                f = self._h5()
+                if (self._view is not None or not hasattr(os, "preadv") or f.driver != "sec2"
+                        or f.userblock_size != 0):
+                    return None
+                try:
+                    self._fd = os.open(self.path, os.O_RDONLY)
+                except OSError:
+                    return None
+            return self._fd
 
     def __enter__(self) -> Self:
         return self

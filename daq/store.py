@@ -1778,6 +1778,8 @@ class _ChunkReader:
     iteration -- :meth:`read_into` returns False and the caller reads through HDF5.
     """
 
+    _LISTED = 1 << 16   # chunks listed by HDF5 before they are packed into arrays
+
     def __init__(self, ds: h5py.Dataset, fd: int | None, dtype: np.dtype) -> None:
         self.dtype = np.dtype(dtype)
         self._fd = fd
@@ -1786,8 +1788,9 @@ class _ChunkReader:
         self._chunk_bytes = self._chunk * ds.dtype.itemsize
         self._usable = (fd is not None and self._chunk > 0 and ds.dtype == self.dtype
                         and ds.dtype.isnative and ds.id.get_create_plist().get_nfilters() == 0)
-        self._addresses = np.zeros(0, np.int64)   # file address of chunk j, -1 if not stored
-        self._run_starts = np.zeros(0, np.int64)  # chunks that do not follow the one before
+        # runs of chunks stored one after the other: chunks run_first..run_end-1 from address
+        self._run_first = self._run_end = self._run_address = np.zeros(0, np.int64)
+        self._mapped = 0                          # chunks of the dataset when it was mapped
 
     def read_into(self, first: int, view: np.ndarray) -> bool:
         """Samples ``first..first+view.size-1`` into ``view`` (C-contiguous); False where HDF5
@@ -1796,45 +1799,65 @@ class _ChunkReader:
             return False
         C = self._chunk
         j0, j1 = first // C, (first + view.size - 1) // C + 1
-        if j1 > self._addresses.size and not self._map_chunks(j1):
+        if j1 > self._mapped and not self._map_chunks():
             return False
-        if (self._addresses[j0:j1] < 0).any():
-            return False
-        # runs of chunks lying one after the other in the file: one read each
-        starts = self._run_starts
-        k0 = int(np.searchsorted(starts, j0, "right")) - 1
-        k1 = int(np.searchsorted(starts, j1, "left"))
+        # the runs of chunks lying one after the other in the file that cover chunks j0..j1-1
+        k0 = int(np.searchsorted(self._run_first, j0, "right")) - 1
+        k1 = int(np.searchsorted(self._run_first, j1, "left"))
+        if k0 < 0 or (self._run_first[k0 + 1:k1] != self._run_end[k0:k1 - 1]).any() \
+                or self._run_end[k1 - 1] < j1:
+            return False                                    # a chunk never written
         target = memoryview(view).cast("B")
         itemsize = self.dtype.itemsize
         for k in range(k0, k1):
-            run_first = int(starts[k]) * C
-            run_end = int(starts[k + 1]) * C if k + 1 < starts.size else self._addresses.size * C
+            run_first = int(self._run_first[k]) * C
             lo = max(first, run_first)                      # samples of this run wanted
-            hi = min(first + view.size, run_end)
-            offset = int(self._addresses[run_first // C]) + (lo - run_first) * itemsize
+            hi = min(first + view.size, int(self._run_end[k]) * C)
+            offset = int(self._run_address[k]) + (lo - run_first) * itemsize
             self._pread(target[(lo - first) * itemsize:(hi - first) * itemsize], offset)
         return True
 
-    def _map_chunks(self, needed: int) -> bool:
-        """The addresses of the stored chunks (again, for a dataset that has grown); False if
-        this HDF5 cannot list them or one is not stored whole and raw."""
-        infos: list = []
+    def _map_chunks(self) -> bool:
+        """The runs of stored chunks (again, for a dataset that has grown); False if this HDF5
+        cannot list them or one is not stored whole and raw. Memory: 24 bytes a run, and while
+        listing at most _LISTED chunks' Python objects at a time (a day-long record has half a
+        million chunks)."""
+        indices, addresses, listed = [], [], []
+        raw = [True]
+
+        def take_listed() -> None:
+            n = len(listed)
+            indices.append(np.fromiter((i.chunk_offset[0] for i in listed), np.int64, n))
+            addresses.append(np.fromiter((i.byte_offset for i in listed), np.int64, n))
+            raw[0] = raw[0] and not any(i.filter_mask or i.size != self._chunk_bytes
+                                        for i in listed)
+            listed.clear()
+
+        def record(info, append=listed.append) -> None:
+            append(info)
+            if len(listed) == self._LISTED:
+                take_listed()
+
         try:
-            self._ds.id.chunk_iter(infos.append)   # a bound method: no Python frame per chunk
+            self._ds.id.chunk_iter(record)
         except (AttributeError, NotImplementedError, RuntimeError, OSError):
             self._usable = False
             return False
-        n = len(infos)
-        index = np.fromiter((i.chunk_offset[0] for i in infos), np.int64, n) // self._chunk
-        if (any(i.filter_mask for i in infos)
-                or (np.fromiter((i.size for i in infos), np.int64, n) != self._chunk_bytes).any()):
+        take_listed()
+        if not raw[0]:
             self._usable = False
             return False
-        n_chunks = -(-self._ds.id.shape[0] // self._chunk)
-        self._addresses = np.full(max(n_chunks, needed, n and int(index.max()) + 1), -1, np.int64)
-        self._addresses[index] = np.fromiter((i.byte_offset for i in infos), np.int64, n)
-        self._run_starts = np.concatenate(
-            ([0], np.flatnonzero(np.diff(self._addresses) != self._chunk_bytes) + 1))
+        index = np.concatenate(indices) // self._chunk
+        order = np.argsort(index, kind="stable")
+        index, address = index[order], np.concatenate(addresses)[order]
+        # a new run where a chunk does not follow the one before, in the file or in the dataset
+        starts = np.flatnonzero((np.diff(index) != 1) | (np.diff(address) != self._chunk_bytes)) + 1
+        starts = np.concatenate(([0], starts)) if index.size else starts
+        ends = np.concatenate((starts[1:], [index.size]))
+        self._run_first = index[starts]
+        self._run_end = index[ends - 1] + 1 if index.size else index
+        self._run_address = address[starts]
+        self._mapped = -(-self._ds.id.shape[0] // self._chunk)
         return True
 
     def _pread(self, target: memoryview, offset: int) -> None:

@@ -492,7 +492,7 @@ def test_bulk_reads_come_straight_from_the_chunks_in_the_file(tmp_path, monkeypa
         for name, expected in (("force", force), ("acc", acc)):
             sig = s.run("run-0001").signals[name]
             assert sig[:].tobytes() == expected.tobytes()
-            assert sig._chunks._run_starts.size > 1     # the chunks do interleave
+            assert sig._chunks._run_first.size > 1      # the chunks do interleave
             for n in (777, 1000, 4096, 30_000):
                 buf = np.empty(n, np.float32)
                 got = np.concatenate([x.copy() for _, x in sig.iter_chunks(n, out=buf)])
@@ -504,10 +504,13 @@ def test_bulk_reads_come_straight_from_the_chunks_in_the_file(tmp_path, monkeypa
     assert calls, "os.preadv was never called: the reads went through HDF5"
 
 
-def test_chunk_reader_leaves_to_hdf5_what_is_not_raw_chunks(tmp_path):
+@pytest.mark.parametrize("listed", [2, 1 << 16])   # chunks listed by HDF5 per packing
+def test_chunk_reader_leaves_to_hdf5_what_is_not_raw_chunks(tmp_path, monkeypatch, listed):
     """A filter, another byte order or dtype, a chunk never written, no descriptor: the reader
     declines (HDF5 reads those); raw chunks it reads exactly, from any sample on."""
     from daq.store import _ChunkReader
+
+    monkeypatch.setattr(_ChunkReader, "_LISTED", listed)
 
     path = tmp_path / "plain.h5"
     x = np.arange(5000, dtype=np.float32)
@@ -528,7 +531,10 @@ def test_chunk_reader_leaves_to_hdf5_what_is_not_raw_chunks(tmp_path):
             assert not _ChunkReader(f["raw"], None, np.float32).read_into(0, view)
             sparse = _ChunkReader(f["sparse"], fd, np.float32)
             assert not sparse.read_into(500, view)        # chunk 1 was never written
+            assert not sparse.read_into(2500, view)       # nor chunk 2
+            assert not sparse.read_into(4500, view[:500])  # nor chunk 4
             assert sparse.read_into(3000, view[:1000]) and np.array_equal(view[:1000], x[3000:4000])
+            assert sparse.read_into(0, view[:1000]) and np.array_equal(view[:1000], x[:1000])
             raw = _ChunkReader(f["raw"], fd, np.float32)
             assert raw.read_into(1234, view) and np.array_equal(view, x[1234:3234])
             assert raw.read_into(4999, view[:1]) and view[0] == 4999

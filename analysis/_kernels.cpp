@@ -118,7 +118,9 @@ struct Moments {
     (const float *x, Py_ssize_t r0, Py_ssize_t r1, float reference, const float *table,      \
      int k, float *rows, Moments &m)
 
-/* Rows r0..r1-1 of x (numpy's minimum/maximum propagate NaN; so does this). */
+/* Rows r0..r1-1 of x (numpy's minimum/maximum propagate NaN; so does this). A macro, not a
+ * template: the AVX2 copy must be compiled under its target attribute, which the code of a
+ * template instantiated from it would not get. */
 #define ROW_PASS_BODY(VF, VI, L)                                                              \
     {                                                                                         \
         for (Py_ssize_t r = r0; r < r1; r++) {                                                \

@@ -46,7 +46,6 @@
 #include <cmath>
 #include <cstring>
 #include <exception>
-#include <new>
 #include <vector>
 
 #include "pocketfft_hdronly.h"

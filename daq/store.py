@@ -1823,14 +1823,14 @@ class _ChunkReader:
         listing at most _LISTED chunks' Python objects at a time (a day-long record has half a
         million chunks)."""
         indices, addresses, listed = [], [], []
-        raw = [True]
+        raw = True
 
         def take_listed() -> None:
+            nonlocal raw
             n = len(listed)
             indices.append(np.fromiter((i.chunk_offset[0] for i in listed), np.int64, n))
             addresses.append(np.fromiter((i.byte_offset for i in listed), np.int64, n))
-            raw[0] = raw[0] and not any(i.filter_mask or i.size != self._chunk_bytes
-                                        for i in listed)
+            raw = raw and not any(i.filter_mask or i.size != self._chunk_bytes for i in listed)
             listed.clear()
 
         def record(info, append=listed.append) -> None:
@@ -1844,18 +1844,17 @@ class _ChunkReader:
             self._usable = False
             return False
         take_listed()
-        if not raw[0]:
+        if not raw:
             self._usable = False
             return False
         index = np.concatenate(indices) // self._chunk
         order = np.argsort(index, kind="stable")
         index, address = index[order], np.concatenate(addresses)[order]
         # a new run where a chunk does not follow the one before, in the file or in the dataset
-        starts = np.flatnonzero((np.diff(index) != 1) | (np.diff(address) != self._chunk_bytes)) + 1
-        starts = np.concatenate(([0], starts)) if index.size else starts
-        ends = np.concatenate((starts[1:], [index.size]))
-        self._run_first = index[starts]
-        self._run_end = index[ends - 1] + 1 if index.size else index
+        breaks = np.flatnonzero((np.diff(index) != 1) | (np.diff(address) != self._chunk_bytes))
+        starts = np.concatenate(([0], breaks + 1))[:index.size]   # no runs without chunks
+        lasts = np.concatenate((breaks, [index.size - 1]))[:index.size]
+        self._run_first, self._run_end = index[starts], index[lasts] + 1
         self._run_address = address[starts]
         self._mapped = -(-self._ds.id.shape[0] // self._chunk)
         return True
